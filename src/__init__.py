@@ -1,0 +1,1 @@
+"""Visual whole-body shape control for serial modular soft robots."""

@@ -1,0 +1,141 @@
+"""The one interface both rigs implement: apply voltages, settle, capture, vent, close.
+
+Safety lives here, not in each rig: every command is validated (shape, finiteness) and clipped to
+[0, V_max] before a rig sees it, and the context manager vents on every exit path (normal exit,
+exception, Ctrl-C, SIGTERM).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from types import FrameType
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+MUSCLES = ("left", "center", "right")  # channel order everywhere: as the camera sees them
+
+
+class RigError(RuntimeError):
+    """A rig refused a command or failed; the rig has been vented when this is raised."""
+
+
+@dataclass
+class Frame:
+    """One capture. `image` is the feedback image (what a controller sees, after any perturbation).
+
+    Sim-only ground truth (None on hardware):
+      labels       HxW uint8 label map of `image` (see `src.rig.labels`), in the same pixel frame
+      backbone_mm  (P, 3) backbone points from base to tip in world mm (z up, camera along +y)
+    """
+
+    image: np.ndarray
+    volts: np.ndarray
+    labels: np.ndarray | None = None
+    backbone_mm: np.ndarray | None = None
+    views: dict[str, np.ndarray] = field(default_factory=dict)
+    view_labels: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def tip_mm(self) -> np.ndarray | None:
+        return None if self.backbone_mm is None else self.backbone_mm[-1]
+
+
+class Rig(ABC):
+    """A robot of `n_modules` modules × 3 muscles, commanded in volts in [0, v_max]."""
+
+    def __init__(self, n_modules: int, v_max: float = 5.0) -> None:
+        if not 1 <= int(n_modules) <= 5:
+            raise ValueError(f"n_modules must be 1..5, got {n_modules!r}")
+        self.n_modules = int(n_modules)
+        self.v_max = float(v_max)
+        self.volts = np.zeros((self.n_modules, 3))
+        self._previous_sigterm = None
+
+    # --- what a concrete rig provides -------------------------------------------------------
+    @abstractmethod
+    def _send(self, volts: np.ndarray) -> None:
+        """Put already validated and clipped (n_modules, 3) voltages on the actuators."""
+
+    @abstractmethod
+    def settle(self) -> None:
+        """Wait until the robot is at rest under the last applied voltages."""
+
+    @abstractmethod
+    def capture(self) -> Frame:
+        """Capture the current image (and, on the sim, ground truth)."""
+
+    def _close(self) -> None:
+        """Release devices. Called after the final vent."""
+
+    # --- the safe public surface ------------------------------------------------------------
+    def validate(self, volts: np.ndarray | list) -> np.ndarray:
+        """Return `volts` as a clipped (n_modules, 3) array, or vent and raise on bad input."""
+        v = np.asarray(volts, dtype=float)
+        if v.size != 3 * self.n_modules:
+            self.vent()
+            raise RigError(
+                f"expected {3 * self.n_modules} voltages ({self.n_modules} modules x 3 muscles), "
+                f"got shape {v.shape}; rig vented"
+            )
+        v = v.reshape(self.n_modules, 3)
+        bad = np.argwhere(~np.isfinite(v))
+        if len(bad):
+            m, c = bad[0]
+            self.vent()
+            raise RigError(
+                f"non-finite voltage {v[m, c]!r} for module {m + 1} muscle {MUSCLES[c]}; rig vented"
+            )
+        clipped = np.clip(v, 0.0, self.v_max)
+        if not np.array_equal(clipped, v):
+            log.debug("clipped %d voltages to [0, %.1f]", int((clipped != v).sum()), self.v_max)
+        return clipped
+
+    def apply(self, volts: np.ndarray | list) -> np.ndarray:
+        """Validate, clip and send voltages; returns what was applied."""
+        v = self.validate(volts)
+        self._send(v)
+        self.volts = v
+        return v
+
+    def step(self, volts: np.ndarray | list) -> Frame:
+        """apply → settle → capture, the control-loop primitive."""
+        self.apply(volts)
+        self.settle()
+        return self.capture()
+
+    def vent(self) -> None:
+        """All muscles to 0 V."""
+        zeros = np.zeros((self.n_modules, 3))
+        self._send(zeros)
+        self.volts = zeros
+
+    def close(self) -> None:
+        try:
+            self.vent()
+        finally:
+            self._close()
+
+    # --- context manager: vent on every exit path --------------------------------------------
+    def __enter__(self) -> Rig:
+        if threading.current_thread() is threading.main_thread():
+            self._previous_sigterm = signal.signal(signal.SIGTERM, _raise_on_sigterm)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            self.close()
+        finally:
+            if self._previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, self._previous_sigterm)
+                self._previous_sigterm = None
+
+
+def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
+    # Turn SIGTERM into an exception so `with rig:` unwinds and vents, like Ctrl-C does.
+    raise SystemExit(128 + signum)
