@@ -73,6 +73,9 @@ class Rig(ABC):
     def _close(self) -> None:
         """Release devices. Called after the final vent."""
 
+    def reseed(self, seed: int | list[int]) -> None:
+        """Restart any simulated randomness (sensor noise); real cameras bring their own."""
+
     # --- the safe public surface ------------------------------------------------------------
     def validate(self, volts: np.ndarray | list) -> np.ndarray:
         """Return `volts` as a clipped (n_modules, 3) array, or vent and raise on bad input."""

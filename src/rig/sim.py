@@ -21,7 +21,6 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from src.rig import labels as L  # noqa: E402
 from src.rig.base import Frame, Rig, RigError  # noqa: E402
 from src.rig.sim_model import build_mjcf  # noqa: E402
 
@@ -106,7 +105,7 @@ class SimRig(Rig):
         q = np.zeros(nv)
         r = self._residual(q)
         h = 1e-7
-        for it in range(1, max_iter + 1):
+        for it in range(1, max_iter + 1):  # noqa: B007 (returned)
             jac = np.empty((nv, nv))
             for j in range(nv):
                 qh = q.copy()

@@ -204,7 +204,8 @@ def build_mjcf(rig_cfg: dict, n_modules: int) -> str:
     <light name="fill" directional="true" pos="1 -2 1" dir="-0.3 1 0" diffuse="0.15 0.15 0.15" castshadow="false"/>
     <geom name="cloth" type="box" pos="{_f(0, 0.6, BASE_Z - 0.5)}" size="3 0.01 3" rgba="{CLOTH_RGBA}"/>
     <geom name="cloth_side" type="box" pos="{_f(-0.6, 0, BASE_Z - 0.5)}" size="0.01 3 3" rgba="{CLOTH_RGBA}"/>
-    <geom name="g{L.MOUNT}_mount" type="box" pos="{_f(0, 0, BASE_Z + 0.03)}" size="0.09 0.07 0.025" rgba="0.55 0.56 0.58 1"/>
+    <geom name="g{L.MOUNT}_mount" type="box" pos="{_f(0, 0, BASE_Z + 0.03)}" size="0.09 0.07 0.025"
+          rgba="0.55 0.56 0.58 1"/>
     <camera name="front" pos="{_f(0, -d, look_z)}" xyaxes="1 0 0 0 0 1" fovy="{cam["fovy_deg"]}"/>
     {side}
     {obstacle}

@@ -1,0 +1,35 @@
+# Every target creates or updates the virtual environment first, so each works on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(CURDIR)/$(VENV)/bin
+STAMP  := $(VENV)/.installed-$(shell cat requirements.txt | cksum | cut -d' ' -f1)
+export PATH := $(BIN):$(PATH)
+export MUJOCO_GL ?= egl
+
+.PHONY: venv repro smoke test lint bench calibrate firmware-test
+
+$(STAMP): requirements.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -r requirements.txt
+	rm -f $(VENV)/.installed-* && touch $@
+
+venv: $(STAMP)
+
+repro: venv          ## the whole pipeline on the simulated rig, default profile
+	dvc repro
+
+smoke: venv          ## the same pipeline on the tiny smoke profile, in a scratch workspace (.smoke/)
+	python -m src.smoke --dir .smoke
+
+test: venv           ## the test suite (tiny profile, same code paths)
+	python -m pytest -q
+
+lint: venv
+	ruff check src tests
+
+bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
+	python -m src.bench
+
+calibrate: venv      ## the sim's calibration figures against the paper's robot
+	python -m src.rig.sim calibrate

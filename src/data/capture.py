@@ -1,0 +1,143 @@
+"""Data capture: the single-module voltage grid and random whole-body poses, resumable.
+
+Layout under the output directory:
+
+    grid/  grid_00000.png ...        single-module images over the voltage grid
+           labels/grid_00000.png     ground-truth label maps (sim only, see src.rig.labels)
+           manifest.jsonl            one line per finished sample
+    poses/ pose_n3_012.png + .json   whole-body images with LabelMe annotations beside them
+           labels/...  manifest.jsonl
+
+A sample's files are written atomically and its manifest line is appended last, so a killed run
+leaves only whole samples; a rerun skips every sample whose manifest line matches the plan (same
+id, voltages, module count, seed and rig configuration) and ends with exactly the planned set.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import logging
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from src.data import atomic
+from src.data.labelme import labelme_document, shapes_from_labels
+from src.rig.base import Rig
+
+log = logging.getLogger(__name__)
+MANIFEST = "manifest.jsonl"
+
+
+@dataclass(frozen=True)
+class Sample:
+    id: str
+    n_modules: int
+    volts: tuple[tuple[float, float, float], ...]  # one (L, C, R) triple per module
+    seed: int  # sensor-noise seed of this capture
+
+    @property
+    def file(self) -> str:
+        return f"{self.id}.png"
+
+
+def grid_plan(step_v: float, v_max: float, seed: int) -> list[Sample]:
+    """Every (L, C, R) in {0, step, ..., v_max}^3 on one module: 11^3 = 1331 at 0.5 V."""
+    levels = np.round(np.arange(0.0, v_max + 1e-9, step_v), 6)
+    return [
+        Sample(f"grid_{i:05d}", 1, ((float(a), float(b), float(c)),), seed * 1_000_003 + i)
+        for i, (a, b, c) in enumerate(itertools.product(levels, repeat=3))
+    ]
+
+
+def pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int) -> list[Sample]:
+    """`per_n` uniformly random voltage patterns for each module count, seeded per (seed, N)."""
+    plan = []
+    for n in module_counts:
+        rng = np.random.default_rng([seed, n])
+        for i in range(per_n):
+            v = np.round(rng.uniform(0.0, v_max, size=(n, 3)), 3)
+            plan.append(Sample(f"pose_n{n}_{i:03d}", n, tuple(map(tuple, v.tolist())),
+                               seed * 1_000_003 + 100_000 * n + i))
+    return plan
+
+
+def config_hash(rig_cfg: dict) -> str:
+    """Identifies the rig configuration a sample was captured with."""
+    return hashlib.sha256(json.dumps(rig_cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def read_manifest(directory: Path) -> list[dict]:
+    """Manifest records; a torn last line (killed mid-append) is ignored."""
+    path = directory / MANIFEST
+    if not path.exists():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            log.warning("%s: ignoring a torn manifest line", path)
+    return records
+
+
+def _record(sample: Sample, rig_hash: str) -> dict:
+    return {**asdict(sample), "volts": [list(v) for v in sample.volts], "file": sample.file,
+            "rig": rig_hash}
+
+
+def capture_set(
+    plan: list[Sample],
+    directory: str | Path,
+    rig_for: Callable[[int], Rig],
+    rig_hash: str,
+    annotate: bool = False,
+    desc: str = "capture",
+) -> dict:
+    """Capture every planned sample not already done; returns counts {planned, captured, reused}.
+
+    `rig_for(n)` gives an open rig of n modules (the caller owns it and vents it). `annotate`
+    writes LabelMe JSON beside each image from the sim's ground truth.
+    """
+    directory = Path(directory)
+    (directory / "labels").mkdir(parents=True, exist_ok=True)
+    planned = {s.id: _record(s, rig_hash) for s in plan}
+    done = {}
+    for rec in read_manifest(directory):
+        if planned.get(rec.get("id")) == rec and (directory / rec["file"]).exists():
+            done[rec["id"]] = rec
+    todo = [s for s in plan if s.id not in done]
+    if done:
+        log.info("%s: resuming, %d of %d samples already captured", directory, len(done), len(plan))
+    # Rewrite the manifest with only the valid records before appending to it.
+    atomic.write_text(directory / MANIFEST, "".join(json.dumps(done[s.id]) + "\n" for s in plan if s.id in done))
+    with open(directory / MANIFEST, "a") as manifest:
+        for sample in tqdm(todo, desc=desc, unit="img", disable=not todo):
+            rig = rig_for(sample.n_modules)
+            rig.reseed(sample.seed)
+            frame = rig.step(np.asarray(sample.volts))
+            atomic.write_png(directory / sample.file, frame.image)
+            if frame.labels is not None:
+                atomic.write_png(directory / "labels" / sample.file, frame.labels)
+                if annotate:
+                    h, w = frame.labels.shape
+                    doc = labelme_document(sample.file, h, w, shapes_from_labels(frame.labels))
+                    atomic.write_json(directory / f"{sample.id}.json", doc)
+            manifest.write(json.dumps(planned[sample.id]) + "\n")
+            manifest.flush()
+            os.fsync(manifest.fileno())
+    _remove_unplanned(directory, set(planned))
+    return {"planned": len(plan), "captured": len(todo), "reused": len(done)}
+
+
+def _remove_unplanned(directory: Path, ids: set[str]) -> None:
+    """Drop files of samples that a changed plan no longer contains, and stale temporaries."""
+    for path in list(directory.glob("*")) + list((directory / "labels").glob("*")):
+        if path.is_file() and path.name != MANIFEST and (path.name.startswith(".") or path.stem not in ids):
+            path.unlink()

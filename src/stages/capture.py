@@ -1,0 +1,65 @@
+"""Stage `capture`: the single-module voltage grid and random poses for N = 1..5, on the rig in use.
+
+    python -m src.stages.capture --out data/capture [--params params.yaml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import time
+from pathlib import Path
+
+from src.config import load_params, load_rig_config
+from src.data.capture import capture_set, config_hash, grid_plan, pose_plan
+from src.rig import Rig, make_rig
+
+log = logging.getLogger("capture")
+
+
+def run_capture(params: dict, out: str | Path) -> dict:
+    """Capture both sets into `out`; returns timings and counts (also written to out/summary.json)."""
+    out = Path(out)
+    rig_cfg = load_rig_config(params["rig"], params.get("rig_overrides", []))
+    v_max = float(rig_cfg["v_max"])
+    rig_hash = config_hash(rig_cfg)
+    summary = {"rig": params["rig"], "rig_config_hash": rig_hash}
+    with contextlib.ExitStack() as stack:
+        rigs: dict[int, Rig] = {}
+
+        def rig_for(n: int) -> Rig:
+            if n not in rigs:
+                for other in list(rigs):  # one robot on the frame at a time
+                    rigs.pop(other).close()
+                if rig_cfg["kind"] == "hardware":
+                    input(f"Mount a {n}-module robot on the frame, then press Enter ")
+                rigs[n] = stack.enter_context(make_rig(rig_cfg, n))
+            return rigs[n]
+
+        t0 = time.perf_counter()
+        grid = grid_plan(float(params["grid_step_v"]), v_max, int(params["seed"]))
+        summary["grid"] = capture_set(grid, out / "grid", rig_for, rig_hash, desc="grid")
+        summary["grid_s"] = round(time.perf_counter() - t0, 1)
+        t0 = time.perf_counter()
+        poses = pose_plan(int(params["poses_per_n"]), params["module_counts"], v_max, int(params["seed"]))
+        summary["poses"] = capture_set(poses, out / "poses", rig_for, rig_hash, annotate=True, desc="poses")
+        summary["poses_s"] = round(time.perf_counter() - t0, 1)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="data/capture")
+    ap.add_argument("--params", default="params.yaml")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    summary = run_capture(load_params("capture", args.params), args.out)
+    log.info("grid %s in %.1fs, poses %s in %.1fs", summary["grid"], summary["grid_s"],
+             summary["poses"], summary["poses_s"])
+
+
+if __name__ == "__main__":
+    main()
