@@ -40,7 +40,8 @@ camera:
   side_view: false         # also render a side camera at 90° (depth bending is hard to see frontally)
 
 scene:
-  light_gain: 1.0          # scales every light; the paper's dimmed room is ≈0.91 of normal brightness
+  light_gain: 1.0          # scales every light; mean intensity ≈138 at 1.0 (paper: 137.65), 0.9 dims it
+                           # like the paper's perturbation (125.25)
   obstacle: null           # e.g. {pos_mm: [260, -150, -520], size_mm: [60, 60, 150]}
   feedback_affine: null    # e.g. {tx_px: 15, ty_px: 25, rot_deg: 30, ref_width_px: 1920}
   noise_std: 0.0078        # Gaussian sensor noise, fraction of full scale (≈2/255)

@@ -224,10 +224,11 @@ def calibrate(rig_cfg: dict) -> dict:
     loaded = settled(5, five, payload=0.5)
     tip_shift = float(np.linalg.norm(free.module_ends_mm()[-1] - loaded.module_ends_mm()[-1]))
 
+    free.capture()  # the first render creates the GL context
     t0 = time.perf_counter()
     n_frames = 20
     for _ in range(n_frames):
-        free.capture()
+        frame = free.capture()
     render_ms = (time.perf_counter() - t0) / n_frames * 1000.0
     t0 = time.perf_counter()
     for _ in range(5):
@@ -241,6 +242,7 @@ def calibrate(rig_cfg: dict) -> dict:
         "tip_shift_mm_payload_5modules": round(tip_shift, 1),
         "render_ms_per_frame": round(render_ms, 1),
         "static_solve_ms_5modules": round(solve_ms, 1),
+        "mean_intensity_5modules": round(float(frame.image.mean()), 2),  # the paper's room: 137.65
         "image_size": [free.width, free.height],
         "camera_views": free.cameras,
     }

@@ -195,13 +195,13 @@ def build_mjcf(rig_cfg: dict, n_modules: int) -> str:
   </option>
   <visual>
     <global offwidth="{off}" offheight="{off}"/>
-    <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
+    <headlight ambient="0.16 0.16 0.16" diffuse="0.128 0.128 0.128" specular="0 0 0"/>
     <quality shadowsize="0"/>
   </visual>
   <asset>{assets}</asset>
   <worldbody>
-    <light name="key" directional="true" pos="0 -2 3" dir="0 0.8 -0.6" diffuse="0.55 0.55 0.55" castshadow="false"/>
-    <light name="fill" directional="true" pos="1 -2 1" dir="-0.3 1 0" diffuse="0.15 0.15 0.15" castshadow="false"/>
+    <light name="key" directional="true" pos="0 -2 3" dir="0 0.8 -0.6" diffuse="0.24 0.24 0.24" castshadow="false"/>
+    <light name="fill" directional="true" pos="1 -2 1" dir="-0.3 1 0" diffuse="0.064 0.064 0.064" castshadow="false"/>
     <geom name="cloth" type="box" pos="{_f(0, 0.6, BASE_Z - 0.5)}" size="3 0.01 3" rgba="{CLOTH_RGBA}"/>
     <geom name="cloth_side" type="box" pos="{_f(-0.6, 0, BASE_Z - 0.5)}" size="0.01 3 3" rgba="{CLOTH_RGBA}"/>
     <geom name="g{L.MOUNT}_mount" type="box" pos="{_f(0, 0, BASE_Z + 0.03)}" size="0.09 0.07 0.025"
