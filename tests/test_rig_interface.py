@@ -37,10 +37,10 @@ def test_wrong_number_of_voltages_is_refused(recording_rig):
 
 def test_context_manager_vents_on_exception():
     rig = RecordingRig()
-    with pytest.raises(ZeroDivisionError):
+    with pytest.raises(RuntimeError, match="boom"):
         with rig:
             rig.apply(np.full(6, 4.0))
-            1 / 0
+            raise RuntimeError("boom")
     assert np.array_equal(rig.sent[-1], np.zeros((2, 3))) and rig.closed
 
 
