@@ -29,12 +29,12 @@ def deep_merge(base: dict, override: dict) -> dict:
     return out
 
 
-def load_params(stage: str, path: str | Path = "params.yaml") -> dict[str, Any]:
-    """The `stage` section of params.yaml for the active profile, plus `profile` itself."""
+def load_params(stage: str, path: str | Path = "params.yaml", profile: str | None = None) -> dict[str, Any]:
+    """The `stage` section of params.yaml for the active profile (or `profile`), plus `profile` itself."""
     path = Path(path)
     with path.open() as f:
         params = yaml.safe_load(f) or {}
-    profile = params.get("profile", "default")
+    profile = profile or params.get("profile", "default")
     if profile not in PROFILES:
         raise ValueError(f"{path}: profile must be one of {PROFILES}, got {profile!r}")
     if stage not in params:

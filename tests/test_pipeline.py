@@ -1,0 +1,42 @@
+"""End to end: `dvc repro` of the real dvc.yaml on the smoke profile, in a scratch workspace."""
+
+from __future__ import annotations
+
+import json
+
+import yaml
+from pycocotools.coco import COCO
+
+from src import smoke
+from src.config import ROOT, deep_merge, load_params
+
+
+def test_smoke_pipeline_runs_through_dvc(tmp_path):
+    ws = smoke.run(tmp_path / "ws")
+    summary = json.loads((ws / "data/capture/summary.json").read_text())
+    assert summary["grid"]["planned"] == 27 and summary["poses"]["planned"] == 10
+    assert len(list((ws / "data/capture/grid").glob("grid_*.png"))) == 27
+    coco = COCO(str(ws / "data/coco/modules/train.json"))
+    val = COCO(str(ws / "data/coco/modules/val.json"))
+    assert len(coco.imgs) + len(val.imgs) == 10
+    assert len(coco.anns) + len(val.anns) == 2 * (1 + 2 + 3 + 4 + 5)  # one instance per module
+    lock = yaml.safe_load((ws / "dvc.lock").read_text())
+    assert set(lock["stages"]) >= {"capture", "coco_modules"}
+    # a second repro finds everything up to date and does not capture again
+    smoke.run(ws)
+    assert json.loads((ws / "data/capture/summary.json").read_text()) == summary
+
+
+def test_smoke_overrides_only_keys_that_exist():
+    """The smoke profile changes sizes, never introduces keys: a typo there would silently do nothing."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+    def check(default: dict, override: dict, where: str) -> None:
+        for key, value in override.items():
+            assert key in default, f"params.yaml: smoke.{where}{key} has no default counterpart"
+            if isinstance(value, dict):
+                check(default[key], value, f"{where}{key}.")
+
+    check(params, params["smoke"], "")
+    assert load_params("capture", ROOT / "params.yaml")["profile"] == "default"
+    assert deep_merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 3}}) == {"a": {"b": 3, "c": 2}}
