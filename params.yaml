@@ -10,6 +10,8 @@ capture:
   poses_per_n: 50
   module_counts: [1, 2, 3, 4, 5]
   seed: 0
+  heldout_per_n: 20        # fresh poses with their own seed, for evaluation only
+  heldout_seed: 1
 
 coco_modules:              # LabelMe -> COCO for the module segmenter
   labels: [module]
@@ -21,3 +23,4 @@ smoke:
   capture:
     grid_step_v: 2.5       # 3^3 = 27
     poses_per_n: 2
+    heldout_per_n: 1

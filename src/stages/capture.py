@@ -1,4 +1,4 @@
-"""Stage `capture`: the single-module voltage grid and random poses for N = 1..5, on the rig in use.
+"""Stage `capture`: the single-module voltage grid, random poses for N = 1..5, and held-out poses.
 
     python -m src.stages.capture --out data/capture [--params params.yaml]
 """
@@ -46,6 +46,11 @@ def run_capture(params: dict, out: str | Path) -> dict:
         poses = pose_plan(int(params["poses_per_n"]), params["module_counts"], v_max, int(params["seed"]))
         summary["poses"] = capture_set(poses, out / "poses", rig_for, rig_hash, annotate=True, desc="poses")
         summary["poses_s"] = round(time.perf_counter() - t0, 1)
+        # Held-out poses with their own seed: evaluation only, never trained on.
+        t0 = time.perf_counter()
+        heldout = pose_plan(int(params["heldout_per_n"]), params["module_counts"], v_max, int(params["heldout_seed"]))
+        summary["heldout"] = capture_set(heldout, out / "heldout", rig_for, rig_hash, annotate=True, desc="held-out")
+        summary["heldout_s"] = round(time.perf_counter() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
