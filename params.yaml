@@ -19,8 +19,90 @@ coco_modules:              # LabelMe -> COCO for the module segmenter
   val_fraction: 0.2
   seed: 0
 
+coco_heldout_modules:      # the held-out poses, all for evaluation
+  labels: [module]
+  ignore: [left, center, right]
+  val_fraction: 1.0
+  seed: 0
+
+coco_actuators:            # LabelMe patches -> COCO for the actuator segmenter
+  labels: [left, center, right]
+  ignore: []
+  val_fraction: 0.2
+  seed: 0
+
+coco_heldout_actuators:
+  labels: [left, center, right]
+  ignore: []
+  val_fraction: 1.0
+  seed: 0
+
+patches:                   # module extractor: how a module box becomes a patch
+  size: 96                 # px; a module is ≈90 px tall in the default 480x640 view
+  margin: 0.15             # square window = longest box side x (1 + 2 x margin)
+  feather: 0.12            # border blend ramp, fraction of the patch side
+
+module_segmenter:
+  arch: resnet18_fpn_slim  # or resnet50_fpn (COCO weights from coco_weights / the torch cache if present)
+  coco_weights: null
+  classes: [module]
+  min_size: 288            # input short side; 480x640 images run at 288x384
+  max_size: 384
+  anchor_sizes: [16, 32, 64, 128, 256]
+  anchor_ratios: [0.5, 1.0, 2.0]   # height / width
+  max_detections: 10
+  score_thresh: 0.5        # detections kept by the module extractor
+  iterations: 200
+  warmup: 30
+  batch_size: 2
+  lr: 0.001
+  checkpoint_every: 50
+  seed: 0
+
+actuator_patches:          # patches cut by the module extractor, labelled from ground truth on the sim
+  multi_module: 50         # from N >= 2 pose images
+  single_module: 50        # from N = 1 pose images
+  seed: 0
+
+actuator_patches_heldout:
+  multi_module: 60
+  single_module: 20
+  seed: 1
+
+actuator_segmenter:
+  arch: resnet18_fpn_slim
+  coco_weights: null
+  classes: [left, center, right]
+  flip_swap: {left: right, right: left}   # a mirrored patch swaps the outer muscles
+  min_size: 160
+  max_size: 160
+  anchor_sizes: [8, 16, 32, 64, 128]
+  anchor_ratios: [2.0, 4.0, 8.0]   # muscles are tall
+  max_detections: 10
+  actuator_masks: {score_thresh: 0.5, min_area_px: 20}
+  iterations: 300
+  warmup: 30
+  batch_size: 4
+  lr: 0.001
+  checkpoint_every: 50
+  seed: 0
+
 smoke:
   capture:
     grid_step_v: 2.5       # 3^3 = 27
     poses_per_n: 2
     heldout_per_n: 1
+  module_segmenter:
+    iterations: 4
+    warmup: 1
+    checkpoint_every: 2
+  actuator_patches:
+    multi_module: 6
+    single_module: 2
+  actuator_patches_heldout:
+    multi_module: 4
+    single_module: 1
+  actuator_segmenter:
+    iterations: 4
+    warmup: 1
+    checkpoint_every: 2
