@@ -9,12 +9,23 @@ Safety, on top of what `src.rig.base` already does (validate, clip, vent on ever
   - the firmware zeroes every output when the host goes quiet for `firmware.watchdog_ms`, and the
     driver sends read-backs while it settles so a deliberate wait never trips it;
   - the camera opens (and delivers a frame) before the serial port is touched.
+
+Bring-up and calibration tools (docs/hardware.md):
+    python -m src.rig.hardware info                       # identify the firmware, vent
+    python -m src.rig.hardware snapshot OUT.png           # one fresh camera frame
+    python -m src.rig.hardware hold OUTPUT CODE [--seconds 30]     # a raw code on one DAC output
+    python -m src.rig.hardware pulse MODULE MUSCLE VOLTS [--seconds 5] [--out OUT.png]
+All take --rig (hardware, emulated) and --set KEY=VALUE (repeatable) before the command.
 """
 
 from __future__ import annotations
 
+import argparse
 import atexit
+import json
 import logging
+import signal
+import sys
 import time
 from typing import NoReturn
 
@@ -114,6 +125,13 @@ class SerialLink:
         self._seq = P.SEQ_MAX  # the first request uses 0
         self.identity: dict = {}
         self.watchdog_trips = 0  # "- WD" lines seen: the device zeroed the outputs on its own
+
+    @classmethod
+    def from_config(cls, rig_cfg: dict, port: str | None = None) -> SerialLink:
+        """From the `serial:` and `firmware:` sections of a hardware rig config."""
+        ser, fw = rig_cfg["serial"], rig_cfg["firmware"]
+        return cls(port or ser["port"], ser["baudrate"], reply_timeout_s=ser["reply_timeout_s"],
+                   retries=ser["retries"], boot_wait_s=ser["boot_wait_s"], watchdog_ms=fw["watchdog_ms"])
 
     @property
     def is_open(self) -> bool:
@@ -249,6 +267,14 @@ class SerialLink:
         if applied != list(codes):
             raise LinkError(f"serial port {self.port!r}: device applied {applied}, requested {list(codes)}")
 
+    def set_one(self, channel: int, code: int) -> list[int]:
+        """One output to `code`; returns all 16 codes as acknowledged."""
+        applied = self.request("S", [channel, code]).codes
+        if applied[channel] != code:
+            raise LinkError(f"serial port {self.port!r}: output {channel} acknowledged {applied[channel]}, "
+                            f"requested {code}")
+        return applied
+
     def read_codes(self) -> list[int]:
         return self.request("R").codes
 
@@ -299,11 +325,8 @@ class HardwareRig(Rig):
         # The camera first: a missing camera must fail before the serial port (or any pressure) is touched.
         self.camera: FrameSource = (camera if camera is not None
                                     else OpenCVCamera.from_config(rig_cfg["camera"]))
-        ser = rig_cfg["serial"]
         try:
-            self.link = SerialLink(port or ser["port"], ser["baudrate"],
-                                   reply_timeout_s=ser["reply_timeout_s"], retries=ser["retries"],
-                                   boot_wait_s=ser["boot_wait_s"], watchdog_ms=fw["watchdog_ms"])
+            self.link = SerialLink.from_config(rig_cfg, port)
             self.link.open()
         except BaseException:
             self.camera.close()
@@ -423,3 +446,116 @@ def make_hardware_rig(rig_cfg: dict, n_modules: int) -> Rig:
 
         return EmulatedRig(rig_cfg, n_modules)
     raise ValueError(f"rig config: kind {kind!r} is not a hardware rig (expected hardware or emulated)")
+
+
+# --- bring-up tools -------------------------------------------------------------------------------
+def _open_link(cfg: dict, port: str | None) -> tuple[SerialLink, object | None]:
+    """An open link to the configured port, or to a fresh emulated device for `rig=emulated`."""
+    device = None
+    if cfg["kind"] == "emulated" and port is None:
+        from src.rig.emulated import EmulatedDevice
+
+        device = EmulatedDevice()
+        port = device.port
+    link = SerialLink.from_config(cfg, port)
+    try:
+        link.open()
+    except BaseException:
+        if device is not None:
+            device.close()
+        raise
+    return link, device
+
+
+def _hold(cfg: dict, link: SerialLink, channel: int, code: int, seconds: float) -> dict:
+    """`code` on one output for `seconds` (read-backs keep the watchdog fed), then vent."""
+    calibration = Calibration.from_config(cfg["dac"], cfg.get("calibration"))
+    try:
+        link.set_one(channel, code)
+        print(f"output {channel}: code {code}, expected {calibration.to_volts(channel, code):.4f} V "
+              f"for {seconds:g} s (Ctrl-C vents)", flush=True)
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(float(cfg["firmware"]["keepalive_s"]), left))
+            if link.read_codes()[channel] != code:
+                raise LinkError(f"serial port {link.port!r}: output {channel} no longer holds code {code}")
+    finally:
+        link.vent()
+    return {"output": channel, "code": code, "expected_volts": calibration.to_volts(channel, code)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from src.config import load_rig_config
+
+    ap = argparse.ArgumentParser(prog="python -m src.rig.hardware", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rig", default="hardware", help="config under conf/rig/ (hardware or emulated)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of the rig config, e.g. serial.port=/dev/ttyACM1 (repeatable)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("info", help="identify the firmware, set the watchdog, vent")
+    sp = sub.add_parser("snapshot", help="save one fresh camera frame")
+    sp.add_argument("out")
+    hp = sub.add_parser("hold", help="put a raw DAC code on one output (calibration)")
+    hp.add_argument("output", type=int, help=f"DAC output 0..{P.N_CHANNELS - 1}")
+    hp.add_argument("code", type=int, help=f"0..{P.CODE_MAX}")
+    hp.add_argument("--seconds", type=float, default=30.0)
+    pp = sub.add_parser("pulse", help="one muscle to VOLTS through the full rig, capture, vent")
+    pp.add_argument("module", type=int, help="1 = the module at the base")
+    pp.add_argument("muscle", choices=MUSCLES)
+    pp.add_argument("volts", type=float)
+    pp.add_argument("--modules", type=int, default=None, help="modules on the robot (default: MODULE)")
+    pp.add_argument("--seconds", type=float, default=None, help="settle time (default: the config's)")
+    pp.add_argument("--out", default=None, help="save the captured frame as a PNG")
+    args = ap.parse_args(argv)
+    cfg = load_rig_config(args.rig, args.set)
+    if cfg.get("kind") not in ("hardware", "emulated"):
+        ap.error(f"--rig {args.rig} is not a hardware rig")
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        if args.cmd == "snapshot":
+            import cv2
+
+            camera = OpenCVCamera.from_config(cfg["camera"])
+            try:
+                image = camera.read()
+            finally:
+                camera.close()
+            cv2.imwrite(args.out, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            result: dict = {"out": args.out, "size": [image.shape[1], image.shape[0]]}
+        elif args.cmd == "pulse":
+            if args.seconds is not None:
+                cfg["settle_s"] = args.seconds
+            n = args.modules or args.module
+            volts = np.zeros((n, 3))
+            volts[args.module - 1, MUSCLES.index(args.muscle)] = args.volts
+            with make_hardware_rig(cfg, n) as rig:
+                applied = rig.apply(volts)
+                codes = rig.codes_for(applied)
+                frame = rig.step(applied)
+            if args.out:
+                import cv2
+
+                cv2.imwrite(args.out, cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+            result = {"volts": applied.tolist(), "codes": codes, "out": args.out}
+        else:
+            link, device = _open_link(cfg, None)
+            try:
+                result = dict(link.identity, port=link.port)
+                if args.cmd == "hold":
+                    result.update(_hold(cfg, link, args.output, args.code, args.seconds))
+            finally:
+                link.close()
+                if device is not None:
+                    device.close()
+    except RigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
