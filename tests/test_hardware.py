@@ -73,6 +73,18 @@ def test_open_identifies_firmware_sets_watchdog_and_vents(device):
         assert [c for c in device.received_commands() if c != "?"] == ["I", "W", "V"]
 
 
+def test_open_waits_for_the_boot_line_of_a_board_that_resets(device):
+    # A real Mega resets when the port opens and prints its boot line about 1.5 s later.
+    timer = threading.Timer(0.15, device.reboot)
+    t0 = time.monotonic()
+    timer.start()
+    with HardwareRig(hw_cfg("serial.boot_wait_s=2.0"), 1, camera=StubCamera(), port=device.port) as rig:
+        elapsed = time.monotonic() - t0
+        assert rig.link.identity["name"] == "SRDAC"
+    timer.join()
+    assert 0.15 <= elapsed < 1.5  # ended by the boot line, not by boot_wait_s
+
+
 def test_wrong_firmware_version_is_refused(device, monkeypatch):
     monkeypatch.setattr(P, "VERSION", "2.0")  # the emulated firmware now reports 2.0
     with pytest.raises(LinkError, match=r"version 2.0 .*needs 1.x"):

@@ -125,6 +125,7 @@ class SerialLink:
         self._seq = P.SEQ_MAX  # the first request uses 0
         self.identity: dict = {}
         self.watchdog_trips = 0  # "- WD" lines seen: the device zeroed the outputs on its own
+        self._opening = False
 
     @classmethod
     def from_config(cls, rig_cfg: dict, port: str | None = None) -> SerialLink:
@@ -145,6 +146,7 @@ class SerialLink:
         except (serial.SerialException, OSError, ValueError) as e:
             raise LinkError(f"serial port {self.port!r}: cannot open ({e}); is the Mega plugged in and is "
                             f"rig.serial.port right (ls /dev/ttyACM* /dev/ttyUSB*)?") from None
+        self._opening = True
         try:
             self._wait_for_boot()
             reply = self.request("I")
@@ -157,6 +159,8 @@ class SerialLink:
         except BaseException:
             self.close()
             raise
+        finally:
+            self._opening = False
         return self.identity
 
     def _wait_for_boot(self) -> None:
@@ -244,6 +248,9 @@ class SerialLink:
                             self.port, self.watchdog_ms)
                 continue
             if reply.kind == "BOOT":
+                if self._opening:  # some USB bridges reset the board twice on open; retries cover it
+                    log.info("%s: device (re)booted during open", self.port)
+                    continue
                 raise LinkError(f"serial port {self.port!r}: the device restarted (power, cable or "
                                 f"firmware crash); all outputs are at 0")
             if reply.seq is None:  # ERR about a frame the device could not trust: ours was garbled
@@ -321,6 +328,7 @@ class HardwareRig(Rig):
             raise RigError(f"firmware.keepalive_s ({self.keepalive_s}) must be under half of "
                            f"firmware.watchdog_ms ({fw['watchdog_ms']})")
         self._expected = [0] * P.N_CHANNELS  # codes the outputs should hold now
+        self._trips_at_send = 0               # link.watchdog_trips when they were sent
         self._fault = ""
         # The camera first: a missing camera must fail before the serial port (or any pressure) is touched.
         self.camera: FrameSource = (camera if camera is not None
@@ -377,6 +385,7 @@ class HardwareRig(Rig):
         except LinkError as e:
             self._fail(e)
         self._expected = codes
+        self._trips_at_send = self.link.watchdog_trips
 
     def _fail(self, err: LinkError) -> NoReturn:
         """Vent, remember the failure, raise: what every link failure comes to."""
@@ -396,7 +405,8 @@ class HardwareRig(Rig):
         except LinkError as e:
             self._fail(e)
         if codes != self._expected:
-            cause = ("the device watchdog zeroed them" if self.link.watchdog_trips and not any(codes)
+            tripped = self.link.watchdog_trips > self._trips_at_send and not any(codes)
+            cause = ("the device watchdog zeroed them" if tripped
                      else "the device does not hold the commanded codes")
             self._fail(LinkError(f"serial port {self.link.port!r}: outputs {codes} {when}, commanded "
                                  f"{self._expected}: {cause} (watchdog {self.link.watchdog_ms} ms)"))
