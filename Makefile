@@ -33,3 +33,6 @@ bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
 
 calibrate: venv      ## the sim's calibration figures against the paper's robot
 	python -m src.rig.sim calibrate
+
+firmware-test:       ## host-compiled firmware protocol tests (also run by `make test` through pytest)
+	$(MAKE) -C firmware test

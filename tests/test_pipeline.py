@@ -21,7 +21,21 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert len(coco.imgs) + len(val.imgs) == 10
     assert len(coco.anns) + len(val.anns) == 2 * (1 + 2 + 3 + 4 + 5)  # one instance per module
     lock = yaml.safe_load((ws / "dvc.lock").read_text())
-    assert set(lock["stages"]) >= {"capture", "coco_modules"}
+    assert set(lock["stages"]) >= {"capture", "coco@modules", "module_segmenter", "actuator_segmenter",
+                                   "evaluate_perception"}
+    # perception: both checkpoints load safely and carry their preprocessing; metrics have every key
+    from src.perception.segmenter import load_segmenter
+
+    _, module_cfg = load_segmenter(ws / "models/module_segmenter.pt")
+    _, actuator_cfg = load_segmenter(ws / "models/actuator_segmenter.pt")
+    assert module_cfg["classes"] == ["module"] and actuator_cfg["classes"] == ["left", "center", "right"]
+    assert actuator_cfg["patch"]["size"] == yaml.safe_load((ROOT / "params.yaml").read_text())["patches"]["size"]
+    metrics = json.loads((ws / "reports/segmenters/metrics.json").read_text())
+    assert {"segm_AP", "segm_AP50", "bbox_AP50"} <= set(metrics["module"]) <= set(metrics["actuator"]) | {"images"}
+    assert set(metrics["actuator_mask_iou"]) == {"left", "center", "right"}
+    assert set(metrics["module_count_accuracy_by_n"]) == {"1", "2", "3", "4", "5"}
+    patches = json.loads((ws / "data/actuator_patches/summary.json").read_text())
+    assert patches["written"] == 8 and len(list((ws / "data/coco/actuators").glob("*.json"))) == 2
     # a second repro finds everything up to date and does not capture again
     smoke.run(ws)
     assert json.loads((ws / "data/capture/summary.json").read_text()) == summary

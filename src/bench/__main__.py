@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-TOPICS = ["capture"]
+TOPICS = ["capture", "perception"]
 
 
 def main() -> None:

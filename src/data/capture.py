@@ -73,9 +73,9 @@ def config_hash(rig_cfg: dict) -> str:
     return hashlib.sha256(json.dumps(rig_cfg, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def read_manifest(directory: Path) -> list[dict]:
+def read_manifest(directory: str | Path) -> list[dict]:
     """Manifest records; a torn last line (killed mid-append) is ignored."""
-    path = directory / MANIFEST
+    path = Path(directory) / MANIFEST
     if not path.exists():
         return []
     records = []

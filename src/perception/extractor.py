@@ -36,6 +36,20 @@ def sort_top_to_bottom(boxes: np.ndarray) -> np.ndarray:
     return np.argsort((boxes[:, 1] + boxes[:, 3]) / 2.0, kind="stable")
 
 
+def suppress_contained(boxes: np.ndarray, scores: np.ndarray, max_inside: float = 0.6) -> np.ndarray:
+    """Indices of boxes to keep, best first: a box lying mostly inside a better-scoring one is a part
+    of that module proposed again (modules in a chain overlap only at their plates)."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    kept: list[int] = []
+    for i in np.argsort(-np.asarray(scores), kind="stable"):
+        area = max((boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1]), 1e-9)
+        inside = [np.prod(np.clip(np.minimum(boxes[i, 2:], boxes[j, 2:]) - np.maximum(boxes[i, :2], boxes[j, :2]),
+                                  0, None)) / area for j in kept]
+        if not inside or max(inside) <= max_inside:
+            kept.append(int(i))
+    return np.array(kept, int)
+
+
 def square_windows(boxes: np.ndarray, margin: float) -> np.ndarray:
     """(N, 3) windows (x0, y0, side): squares centred on the boxes, side = longest side × (1 + 2·margin)."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)

@@ -14,7 +14,14 @@ import numpy as np
 import torch
 
 from src.perception.actuator_masks import order_masks
-from src.perception.extractor import PatchConfig, crop_maps, extract_patches, mask_box, sort_top_to_bottom
+from src.perception.extractor import (
+    PatchConfig,
+    crop_maps,
+    extract_patches,
+    mask_box,
+    sort_top_to_bottom,
+    suppress_contained,
+)
 from src.perception.segmenter import default_device, load_segmenter
 from src.perception.train import predict
 from src.rig import labels as L
@@ -54,7 +61,9 @@ class LearnedPerception:
     def detect_modules(self, image: np.ndarray) -> np.ndarray:
         """Module boxes, top to bottom."""
         det = predict(self.module_model, [image], self.device)[0]
-        boxes = det["boxes"][det["scores"] >= self.module_score]
+        confident = det["scores"] >= self.module_score
+        boxes, scores = det["boxes"][confident], det["scores"][confident]
+        boxes = boxes[suppress_contained(boxes, scores)]
         return boxes[sort_top_to_bottom(boxes)]
 
     def observe(self, image: np.ndarray) -> Observation:

@@ -23,6 +23,8 @@ def run_capture(params: dict, out: str | Path) -> dict:
     """Capture both sets into `out`; returns timings and counts (also written to out/summary.json)."""
     out = Path(out)
     rig_cfg = load_rig_config(params["rig"], params.get("rig_overrides", []))
+    if "settle" in rig_cfg:  # the physical rig settles ≈1 s per capture sample, 5 s in closed-loop control
+        rig_cfg["settle_s"] = float(rig_cfg["settle"]["capture_s"])
     v_max = float(rig_cfg["v_max"])
     rig_hash = config_hash(rig_cfg)
     summary = {"rig": params["rig"], "rig_config_hash": rig_hash}

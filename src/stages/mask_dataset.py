@@ -1,0 +1,89 @@
+"""Stage `mask_dataset`: every single-module grid image → one (L/C/R mask, voltage) pair.
+
+    python -m src.stages.mask_dataset --grid data/capture/grid --models models \
+        --out data/learning/base.npz --report reports/learning/mask_dataset.json
+
+Masks come from the learned perception chain (module segmenter → extractor → actuator segmenter),
+the same chain the controller sees at run time; `source: oracle` uses ground truth instead (sim).
+A sample whose masks cannot be formed (not exactly one module, or a muscle not found) is left out
+and listed by id in the report — never dropped silently.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from src.config import load_params
+from src.data import atomic
+from src.data.capture import read_manifest
+from src.learning.maskset import MaskSet, save_maskset
+from src.perception.extractor import PatchConfig
+from src.perception.pipeline import LearnedPerception, OraclePerception
+
+log = logging.getLogger("mask_dataset")
+
+
+def build(grid: Path, models: Path, source: str, patches: dict) -> tuple[MaskSet, dict]:
+    records = read_manifest(grid)
+    if not records:
+        raise FileNotFoundError(f"{grid}: no grid captures (manifest.jsonl missing or empty)")
+    if source == "learned":
+        perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt")
+        patch = perception.patch
+    elif source == "oracle":
+        patch = PatchConfig.from_dict(patches)
+        perception = OraclePerception(patch)
+    else:
+        raise ValueError(f"mask_dataset.source must be 'learned' or 'oracle', got {source!r}")
+    masks, volts, base, ids, unformed = [], [], [], [], []
+    for i, rec in enumerate(tqdm(records, desc="mask dataset", unit="img")):
+        image = atomic.read_png(grid / rec["file"])
+        if source == "oracle":
+            obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False))
+        else:
+            obs = perception.observe(image)
+        if obs.n_modules != 1 or not obs.found[0].all():
+            why = f"{obs.n_modules} modules detected" if obs.n_modules != 1 else \
+                f"missing {[c for c, f in zip(('left', 'center', 'right'), obs.found[0], strict=True) if not f]}"
+            unformed.append({"id": rec["id"], "why": why})
+            continue
+        masks.append(obs.masks[0])
+        volts.append(rec["volts"][0])
+        base.append(i)
+        ids.append(rec["id"])
+    meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
+    maskset = MaskSet(np.array(masks, bool).reshape(-1, 3, patch.size, patch.size), np.array(volts, np.float32),
+                      np.array(base), ids, meta)
+    report = {"samples": len(records), "pairs": len(maskset), "unformed": len(unformed), "unformed_ids": unformed,
+              "source": source, "patch": patch.as_dict()}
+    return maskset, report
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--grid", default="data/capture/grid")
+    ap.add_argument("--models", default="models")
+    ap.add_argument("--out", default="data/learning/base.npz")
+    ap.add_argument("--report", default="reports/learning/mask_dataset.json")
+    ap.add_argument("--params", default="params.yaml")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_flush_denormal(True)
+    p = load_params("mask_dataset", args.params)
+    patches = load_params("patches", args.params)
+    maskset, report = build(Path(args.grid), Path(args.models), p["source"], patches)
+    save_maskset(args.out, maskset)
+    atomic.write_json(args.report, report)
+    log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])
+    print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
+
+
+if __name__ == "__main__":
+    main()
