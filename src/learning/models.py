@@ -1,0 +1,196 @@
+"""The voltage predictor I_θ, the mask reconstructor R_φ, and their run-time wrappers.
+
+Input layouts (one source of truth, used by training and by the controller):
+  controller     9 channels = current mask L, C, R · target mask L, C, R · voltage map v/V_max L, C, R
+  reconstructor  5 channels = the two present masks (in L, C, R order) · voltage map L, C, R
+Checkpoints carry `meta` (patch config, V_max, channel order, variant, gain, what the network
+predicts) copied from the data set they were trained on, and load with `weights_only=True`.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from src.data.atomic import write_bytes
+from src.rig.base import MUSCLES
+
+
+# --- networks ------------------------------------------------------------------------------------
+class VoltagePredictor(nn.Module):
+    """3 × (conv–BatchNorm–ReLU–MaxPool) → adaptive average pool → 2 FC layers with dropout → 3 outputs."""
+
+    def __init__(self, in_channels: int = 9, channels: tuple[int, ...] = (32, 64, 128), hidden: int = 128,
+                 dropout: float = 0.3) -> None:
+        super().__init__()
+        layers, c_in = [], in_channels
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
+                       nn.MaxPool2d(2)]
+            c_in = c
+        self.encoder = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.head = nn.Sequential(nn.Linear(c_in, hidden), nn.ReLU(inplace=True), nn.Dropout(dropout),
+                                  nn.Linear(hidden, 3))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encoder(x))
+
+
+def _double_conv(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+        nn.Conv2d(c_out, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+    )
+
+
+class LightUNet(nn.Module):
+    """A three-level U-Net: 5 channels in, one logit map out."""
+
+    def __init__(self, in_channels: int = 5, base: int = 16) -> None:
+        super().__init__()
+        self.enc1, self.enc2 = _double_conv(in_channels, base), _double_conv(base, 2 * base)
+        self.mid = _double_conv(2 * base, 4 * base)
+        self.up2, self.dec2 = nn.ConvTranspose2d(4 * base, 2 * base, 2, stride=2), _double_conv(4 * base, 2 * base)
+        self.up1, self.dec1 = nn.ConvTranspose2d(2 * base, base, 2, stride=2), _double_conv(2 * base, base)
+        self.out = nn.Conv2d(base, 1, 1)
+        self.pool = nn.MaxPool2d(2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        e1 = self.enc1(x)
+        e2 = self.enc2(self.pool(e1))
+        m = self.mid(self.pool(e2))
+        d2 = self.dec2(torch.cat([self.up2(m), e2], 1))
+        d1 = self.dec1(torch.cat([self.up1(d2), e1], 1))
+        return self.out(d1)[:, 0]
+
+
+class Reconstructor(nn.Module):
+    """One light U-Net per missing channel (index 0 L, 1 C, 2 R).
+
+    Three small models rather than one with the missing index as an extra input: each keeps the
+    paper's 5-channel input exactly, and each only has to learn one geometric relation.
+    """
+
+    def __init__(self, base: int = 16) -> None:
+        super().__init__()
+        self.nets = nn.ModuleList([LightUNet(5, base) for _ in MUSCLES])
+
+    def forward(self, x: torch.Tensor, missing: int) -> torch.Tensor:
+        return self.nets[missing](x)
+
+
+# --- input tensors -------------------------------------------------------------------------------
+def voltage_map(volts: torch.Tensor, v_max: float, size: int) -> torch.Tensor:
+    """(B, 3) volts → (B, 3, S, S): each channel filled with v / V_max of its muscle."""
+    return (volts / v_max)[:, :, None, None].expand(-1, -1, size, size)
+
+
+def controller_input(current: torch.Tensor, target: torch.Tensor, volts: torch.Tensor, v_max: float) -> torch.Tensor:
+    """(B, 9, S, S) float: current L/C/R, target L/C/R, voltage map L/C/R."""
+    size = current.shape[-1]
+    return torch.cat([current.float(), target.float(), voltage_map(volts.float(), v_max, size)], 1)
+
+
+def reconstructor_input(masks: torch.Tensor, volts: torch.Tensor, missing: int, v_max: float) -> torch.Tensor:
+    """(B, 5, S, S): the two channels other than `missing`, then the voltage map."""
+    present = [c for c in range(3) if c != missing]
+    return torch.cat([masks[:, present].float(), voltage_map(volts.float(), v_max, masks.shape[-1])], 1)
+
+
+# --- checkpoints ---------------------------------------------------------------------------------
+def save_checkpoint(path: str | Path, model: nn.Module, meta: dict, extra: dict | None = None) -> None:
+    buf = io.BytesIO()
+    torch.save({"meta": meta, "state_dict": model.state_dict(), **(extra or {})}, buf)
+    write_bytes(path, buf.getvalue())
+
+
+def _load(path: str | Path, kind: str, device: str | torch.device) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: {kind} checkpoint not found (run `dvc repro` to train it)")
+    ckpt = torch.load(path, map_location=device, weights_only=True)
+    if ckpt.get("meta", {}).get("kind") != kind:
+        raise ValueError(f"{path}: not a {kind} checkpoint (meta.kind = {ckpt.get('meta', {}).get('kind')!r})")
+    return ckpt
+
+
+def build_predictor(meta: dict) -> VoltagePredictor:
+    arch = meta["arch"]
+    return VoltagePredictor(9, tuple(arch["channels"]), int(arch["hidden"]), float(arch["dropout"]))
+
+
+class Controller:
+    """Run-time voltage predictor: masks and volts in, the next command out (one batched pass)."""
+
+    def __init__(self, model: VoltagePredictor, meta: dict, device: str | torch.device = "cpu") -> None:
+        self.model, self.meta, self.device = model.to(device).eval(), meta, torch.device(device)
+        self.v_max = float(meta["v_max"])
+        self.gain = float(meta["gain"])
+        self.patch_size = int(meta["patch"]["size"])
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Controller:
+        ckpt = _load(path, "controller", device)
+        model = build_predictor(ckpt["meta"])
+        model.load_state_dict(ckpt["state_dict"])
+        return cls(model, ckpt["meta"], device)
+
+    @torch.inference_mode()
+    def estimate(self, current: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
+        """v̂ per module: (N, 3) volts from masks (N, 3, S, S) and current volts (N, 3)."""
+        v = torch.as_tensor(np.asarray(volts, np.float32), device=self.device)
+        x = controller_input(torch.as_tensor(current, device=self.device), torch.as_tensor(target, device=self.device),
+                             v, self.v_max)
+        out = self.model(x) * self.v_max
+        if self.meta.get("predicts", "absolute") == "delta":
+            out = v + out
+        return out.cpu().numpy().astype(float)
+
+    def next_volts(self, current: np.ndarray, target: np.ndarray, volts: np.ndarray,
+                   gain: float | None = None) -> np.ndarray:
+        """v ← clip(v + K (v̂ − v), 0, V_max)."""
+        volts = np.asarray(volts, float)
+        v_hat = self.estimate(current, target, volts)
+        return control_update(volts, v_hat, self.gain if gain is None else gain, self.v_max)
+
+
+def control_update(volts: np.ndarray, v_hat: np.ndarray, gain: float, v_max: float) -> np.ndarray:
+    """The paper's first-order update with clipping; a non-finite estimate holds that muscle's voltage."""
+    volts, v_hat = np.asarray(volts, float), np.asarray(v_hat, float)
+    v_hat = np.where(np.isfinite(v_hat), v_hat, volts)
+    return np.clip(volts + gain * (v_hat - volts), 0.0, v_max)
+
+
+class MaskFiller:
+    """Run-time reconstructor: fills a patch's single missing channel from the other two and the volts."""
+
+    def __init__(self, model: Reconstructor, meta: dict, device: str | torch.device = "cpu") -> None:
+        self.model, self.meta, self.device = model.to(device).eval(), meta, torch.device(device)
+        self.v_max = float(meta["v_max"])
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> MaskFiller:
+        ckpt = _load(path, "reconstructor", device)
+        model = Reconstructor(int(ckpt["meta"]["arch"]["base"]))
+        model.load_state_dict(ckpt["state_dict"])
+        return cls(model, ckpt["meta"], device)
+
+    @torch.inference_mode()
+    def fill(self, masks: np.ndarray, found: np.ndarray, volts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Masks (N, 3, S, S) with each module's one missing channel reconstructed; returns (masks, filled)."""
+        masks, found = np.array(masks, bool), np.asarray(found, bool)
+        filled = np.zeros_like(found)
+        for missing in range(3):
+            rows = np.nonzero(~found[:, missing] & (found.sum(1) == 2))[0]
+            if len(rows) == 0:
+                continue
+            x = reconstructor_input(torch.as_tensor(masks[rows], device=self.device),
+                                    torch.as_tensor(np.asarray(volts, np.float32)[rows], device=self.device),
+                                    missing, self.v_max)
+            masks[rows, missing] = (torch.sigmoid(self.model(x, missing)) > 0.5).cpu().numpy()
+            filled[rows, missing] = True
+        return masks, filled
