@@ -118,3 +118,95 @@ stages:
     metrics:
       - reports/segmenters/metrics.json:
           cache: false
+
+  mask_dataset:
+    # Turns every single-module grid image into a (left/center/right mask, voltage) pair with the learned perception.
+    cmd: >-
+      python -m src.stages.mask_dataset --grid data/capture/grid --models models
+      --out data/learning/base.npz --report reports/learning/mask_dataset.json
+    deps:
+      - src/stages/mask_dataset.py
+      - src/learning/maskset.py
+      - src/perception
+      - models/module_segmenter.pt
+      - models/actuator_segmenter.pt
+      - data/capture/grid
+    params:
+      - mask_dataset
+      - smoke.mask_dataset
+      - patches
+    outs:
+      - data/learning/base.npz
+    metrics:
+      - reports/learning/mask_dataset.json:
+          cache: false
+
+  augment:
+    # Copies every pair with random rotations and translations (ranges measured on the chain); factor 1 for the ablation.
+    foreach:
+      augment: {out: data/learning/augmented.npz}
+      augment_none: {out: data/learning/noaug.npz}
+    do:
+      cmd: >-
+        python -m src.stages.augment --section ${key} --base data/learning/base.npz --poses data/capture/poses
+        --out ${item.out} --report reports/learning/${key}.json
+      deps:
+        - src/stages/augment.py
+        - src/learning/augment.py
+        - data/learning/base.npz
+        - data/capture/poses
+      params:
+        - ${key}
+        - smoke.${key}
+      outs:
+        - ${item.out}
+      metrics:
+        - reports/learning/${key}.json:
+            cache: false
+
+  train:
+    # Trains the voltage predictor (with and without augmentation) and the mask reconstructor.
+    foreach:
+      controller_paper: {data: data/learning/augmented.npz, y: val_mae_volts}
+      controller_paper_noaug: {data: data/learning/noaug.npz, y: val_mae_volts}
+      reconstructor: {data: data/learning/augmented.npz, y: val_iou_center}
+    do:
+      cmd: >-
+        python -m src.stages.train_controller --section ${key} --data ${item.data}
+        --out models/${key}.pt --report reports/learning
+      deps:
+        - src/stages/train_controller.py
+        - src/learning/train.py
+        - src/learning/models.py
+        - ${item.data}
+      params:
+        - ${key}
+        - smoke.${key}
+      outs:
+        - models/${key}.pt
+      metrics:
+        - reports/learning/${key}.json:
+            cache: false
+      plots:
+        - reports/learning/${key}_curve.csv:
+            x: step
+            y: ${item.y}
+            cache: false
+
+  learning_metrics:
+    # Measures both controllers and the reconstructor on held-out grid samples, clean and augmented.
+    cmd: python -m src.stages.learning_metrics --models models --data data/learning --out reports/learning/metrics.json
+    deps:
+      - src/stages/learning_metrics.py
+      - src/learning
+      - models/controller_paper.pt
+      - models/controller_paper_noaug.pt
+      - models/reconstructor.pt
+      - data/learning/augmented.npz
+      - data/learning/noaug.npz
+    params:
+      - learning_metrics
+      - smoke.learning_metrics
+    metrics:
+      - reports/learning/metrics.json:
+          cache: false

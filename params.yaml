@@ -87,6 +87,60 @@ actuator_segmenter:
   checkpoint_every: 50
   seed: 0
 
+mask_dataset:              # grid images -> (L/C/R mask, voltage) pairs
+  source: learned          # learned: the trained perception chain; oracle: sim ground truth
+
+augment:                   # each pair x factor (copy 0 is the original), random rotation + translation
+  factor: 20
+  rotation_deg: auto       # auto: from the module tilt measured in chain patches (reports/learning/augment.json)
+  translate_frac: auto     # fraction of the patch side; auto as above
+  scale: null              # e.g. [0.9, 1.1] emulates depth motion; off, as in the paper
+  seed: 0
+
+augment_none:              # the ablation's data set: the same stage, factor 1
+  factor: 1
+  rotation_deg: 0
+  translate_frac: 0
+  scale: null
+  seed: 0
+
+controller_paper: &controller_paper   # the paper's voltage predictor, trained on the augmented set
+  kind: controller
+  variant: paper
+  arch: {channels: [32, 64, 128], hidden: 128, dropout: 0.3, input_size: 48}
+  pairs: random            # anchor and partner drawn independently (the paper)
+  predicts: absolute       # the partner's voltage
+  gain: 0.5                # K of the control update v <- v + K (v_hat - v)
+  iterations: 2000
+  batch_size: 128
+  lr: 0.001
+  warmup: 50
+  weight_decay: 0.0
+  smooth_l1_beta: 0.1      # in units of V_max (0.5 V)
+  eval_every: 100
+  val_fraction: 0.1        # of the grid samples, with all their augmented copies
+  split_seed: 0
+  seed: 0
+
+controller_paper_noaug:    # the ablation: same network and budget, no augmentation
+  <<: *controller_paper
+  variant: paper_noaug
+
+reconstructor:             # three light U-Nets, one per missing channel, on the augmented set
+  kind: reconstructor
+  arch: {base: 16}
+  iterations: 1200
+  batch_size: 32
+  lr: 0.001
+  eval_every: 100
+  val_fraction: 0.1
+  split_seed: 0
+  seed: 0
+
+learning_metrics:
+  pairs: 2000              # held-out pairs per measurement
+  seed: 0
+
 smoke:
   capture:
     grid_step_v: 2.5       # 3^3 = 27
@@ -106,3 +160,21 @@ smoke:
     iterations: 4
     warmup: 1
     checkpoint_every: 2
+  mask_dataset:
+    source: oracle         # a 4-iteration segmenter finds nothing; the learned chain is still evaluated
+  augment:
+    factor: 3
+  augment_none:
+    factor: 1
+  controller_paper: &smoke_controller
+    iterations: 6
+    batch_size: 16
+    warmup: 2
+    eval_every: 3
+  controller_paper_noaug: *smoke_controller
+  reconstructor:
+    iterations: 4
+    batch_size: 8
+    eval_every: 2
+  learning_metrics:
+    pairs: 64

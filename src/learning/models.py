@@ -22,11 +22,16 @@ from src.rig.base import MUSCLES
 
 # --- networks ------------------------------------------------------------------------------------
 class VoltagePredictor(nn.Module):
-    """3 × (conv–BatchNorm–ReLU–MaxPool) → adaptive average pool → 2 FC layers with dropout → 3 outputs."""
+    """3 × (conv–BatchNorm–ReLU–MaxPool) → adaptive average pool → 2 FC layers with dropout → 3 outputs.
+
+    Inputs larger than `input_size` are first area-averaged down to it (a 96 px patch at 48 px keeps
+    every muscle several pixels wide as soft masks, and costs a quarter of the compute on a CPU).
+    """
 
     def __init__(self, in_channels: int = 9, channels: tuple[int, ...] = (32, 64, 128), hidden: int = 128,
-                 dropout: float = 0.3) -> None:
+                 dropout: float = 0.3, input_size: int | None = None) -> None:
         super().__init__()
+        self.input_size = input_size
         layers, c_in = [], in_channels
         for c in channels:
             layers += [nn.Conv2d(c_in, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
@@ -37,6 +42,8 @@ class VoltagePredictor(nn.Module):
                                   nn.Linear(hidden, 3))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.input_size and x.shape[-1] != self.input_size:
+            x = nn.functional.adaptive_avg_pool2d(x, self.input_size)
         return self.head(self.encoder(x))
 
 
@@ -120,7 +127,8 @@ def _load(path: str | Path, kind: str, device: str | torch.device) -> dict:
 
 def build_predictor(meta: dict) -> VoltagePredictor:
     arch = meta["arch"]
-    return VoltagePredictor(9, tuple(arch["channels"]), int(arch["hidden"]), float(arch["dropout"]))
+    return VoltagePredictor(9, tuple(arch["channels"]), int(arch["hidden"]), float(arch["dropout"]),
+                            arch.get("input_size"))
 
 
 class Controller:

@@ -1,0 +1,80 @@
+"""Geometric augmentation of single-module mask pairs, with ranges measured on the chain.
+
+Downstream modules appear rotated and shifted in their patches by the bends above them. The
+augmentation emulates that on single-module data: each pair is copied `factor` times (copy 0 is the
+original), every other copy rotated and translated by one random affine applied identically to the
+three channels (nearest neighbour, so masks stay binary); an optional scale jitter emulates depth
+motion. The ranges come from `measure_pose_geometry`: how tilted and off-centre modules really are
+in their patches across the multi-module pose captures.
+"""
+
+from __future__ import annotations
+
+import math
+
+import albumentations as A
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from src.learning.maskset import MaskSet
+
+
+def module_geometry(union: np.ndarray) -> tuple[float, float, float, float] | None:
+    """(tilt_deg, dx, dy, sqrt_area) of a module's mask in its patch; tilt is 0 for an upright module,
+    dx/dy the centroid's offset from the patch centre as a fraction of the patch side."""
+    ys, xs = np.nonzero(union)
+    if len(xs) < 20:
+        return None
+    size = union.shape[-1]
+    x, y = xs - xs.mean(), ys - ys.mean()
+    angle = 0.5 * math.degrees(math.atan2(2 * (x * y).mean(), (x * x).mean() - (y * y).mean()))
+    tilt = angle % 180.0 - 90.0  # principal axis relative to vertical, in [-90, 90)
+    return tilt, (xs.mean() + 0.5) / size - 0.5, (ys.mean() + 0.5) / size - 0.5, math.sqrt(len(xs))
+
+
+def summarize(values: np.ndarray) -> dict:
+    a = np.abs(np.asarray(values, float))
+    if len(a) == 0:
+        return {"n": 0}
+    stats = {f"p{q}": round(float(np.percentile(a, q)), 3) for q in (50, 95, 99)}
+    return {"n": int(len(a)), **stats, "max": round(float(a.max()), 3)}
+
+
+def geometry_stats(unions: list[np.ndarray]) -> dict:
+    geo = np.array([g for g in (module_geometry(u) for u in unions) if g is not None]).reshape(-1, 4)
+    return {"tilt_deg": summarize(geo[:, 0]), "offset_x": summarize(geo[:, 1]), "offset_y": summarize(geo[:, 2]),
+            "sqrt_area_px": summarize(geo[:, 3])}
+
+
+def choose_ranges(measured: dict, single: dict) -> dict:
+    """Rotation and translation that cover the chain's p99 beyond what single modules already show."""
+    rot = measured["tilt_deg"]["p99"]
+    shift = max(measured["offset_x"]["p99"], measured["offset_y"]["p99"]) - \
+        min(single["offset_x"]["p99"], single["offset_y"]["p99"])
+    return {"rotation_deg": float(5 * math.ceil(rot / 5)),
+            "translate_frac": round(max(0.01, math.ceil(100 * shift) / 100), 2)}
+
+
+def augment(base: MaskSet, factor: int, rotation_deg: float, translate_frac: float, scale: list[float] | None,
+            seed: int) -> MaskSet:
+    """`factor` copies of every pair (copy 0 unchanged); factor 1 is the no-augmentation set."""
+    if factor < 1:
+        raise ValueError(f"augment.factor must be >= 1, got {factor}")
+    transform = A.Compose([A.Affine(rotate=(-rotation_deg, rotation_deg),
+                                    translate_percent=(-translate_frac, translate_frac),
+                                    scale=tuple(scale) if scale else 1.0, interpolation=cv2.INTER_NEAREST,
+                                    mask_interpolation=cv2.INTER_NEAREST, border_mode=cv2.BORDER_CONSTANT,
+                                    fill=0, fill_mask=0, p=1.0)], seed=seed)
+    n, size = len(base), base.size
+    masks = np.zeros((n * factor, 3, size, size), bool)
+    for i in tqdm(range(n), desc=f"augment x{factor}", unit="pair", disable=factor == 1):
+        src = base.masks[i]
+        masks[i * factor] = src
+        hwc = np.ascontiguousarray(src.transpose(1, 2, 0).astype(np.uint8))
+        for k in range(1, factor):
+            masks[i * factor + k] = transform(image=hwc)["image"].transpose(2, 0, 1) > 0
+    meta = {**base.meta, "augmentation": {"factor": factor, "rotation_deg": rotation_deg,
+                                          "translate_frac": translate_frac, "scale": scale, "seed": seed}}
+    ids = [f"{sid}#{k}" for sid in base.ids for k in range(factor)]
+    return MaskSet(masks, np.repeat(base.volts, factor, axis=0), np.repeat(base.base, factor), ids, meta)

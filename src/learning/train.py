@@ -1,0 +1,280 @@
+"""Training of the voltage predictor and the mask reconstructor, and their held-out evaluation.
+
+Splits are made on the grid sample a pair comes from (`MaskSet.base`): every augmented copy of a
+held-out pose is held out too, so no variant of a validation pose is ever trained on. Masks stay
+bit-packed in memory and are unpacked batch by batch.
+
+Controller pairs (the paper's): anchor and partner drawn at random from the training set; input =
+(anchor mask, partner mask, anchor voltage map), target = partner voltage. Adam, Smooth L1, cosine
+learning-rate schedule over a fixed iteration budget.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from src.learning.maskset import MaskSet, load_maskset, unpack
+from src.learning.models import (
+    Controller,
+    MaskFiller,
+    Reconstructor,
+    build_predictor,
+    controller_input,
+    reconstructor_input,
+    save_checkpoint,
+)
+from src.rig.base import MUSCLES
+
+log = logging.getLogger(__name__)
+
+
+def split_by_base(base: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of training and validation pairs; a grid sample's copies all fall on one side."""
+    bases = np.unique(base)
+    n_val = min(max(1, int(round(val_fraction * len(bases)))), len(bases) - 1)
+    if len(bases) < 2:
+        raise ValueError(f"need at least 2 grid samples to split, got {len(bases)}")
+    val_bases = np.random.default_rng(seed).permutation(bases)[:n_val]
+    is_val = np.isin(base, val_bases)
+    return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
+
+
+def cosine_lr(step: int, total: int, base: float, warmup: int = 0, final_frac: float = 0.02) -> float:
+    if step < warmup:
+        return base * (step + 1) / warmup
+    t = min(1.0, (step - warmup) / max(1, total - warmup))
+    return base * (final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def sample_pairs(rng: np.random.Generator, idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random anchor/partner pairs from the index set (the paper's pairing)."""
+    return rng.choice(idx, n), rng.choice(idx, n)
+
+
+def controller_batch(packed: np.ndarray, volts: np.ndarray, anchors: np.ndarray, partners: np.ndarray, v_max: float,
+                     predicts: str, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network input (B, 9, S, S) and target (B, 3) in units of V_max."""
+    current = torch.from_numpy(unpack(packed[anchors])).to(device)
+    target = torch.from_numpy(unpack(packed[partners])).to(device)
+    va, vp = torch.from_numpy(volts[anchors]).to(device), torch.from_numpy(volts[partners]).to(device)
+    y = (vp - va) / v_max if predicts == "delta" else vp / v_max
+    return controller_input(current, target, va, v_max), y
+
+
+def _fingerprint(cfg: dict, data: Path) -> str:
+    h = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode())
+    with data.open("rb") as f:
+        h.update(f.read(1 << 20))
+    h.update(str(data.stat().st_size).encode())
+    return h.hexdigest()[:16]
+
+
+def _resume(path: Path | None, fingerprint: str, model: nn.Module, opt: torch.optim.Optimizer, name: str):
+    if path is None or not path.is_file():
+        return 0, []
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("fingerprint") != fingerprint:
+        log.info("%s: resume state is for another config or data set; starting over", path)
+        return 0, []
+    model.load_state_dict(state["state_dict"])
+    opt.load_state_dict(state["optimizer"])
+    log.info("resuming %s at step %d", name, state["step"])
+    return int(state["step"]), list(state["history"])
+
+
+def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
+                     on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
+    """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
+    data, out = Path(data), Path(out)
+    device = torch.device(device)
+    torch.manual_seed(int(cfg["seed"]))
+    ms = load_maskset(data, unpack=False)
+    v_max = float(ms.meta["v_max"])
+    train_idx, val_idx = split_by_base(ms.base, float(cfg["val_fraction"]), int(cfg["split_seed"]))
+    meta = {"kind": "controller", "variant": cfg["variant"], "arch": dict(cfg["arch"]), "patch": ms.meta["patch"],
+            "v_max": v_max, "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
+            "channel_order": list(MUSCLES), "augmentation": ms.meta.get("augmentation"),
+            "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])},
+            "trained_on": data.name}
+    model = build_predictor(meta).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 0)))
+    loss_fn = nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
+    total, batch = int(cfg["iterations"]), int(cfg["batch_size"])
+    fingerprint = _fingerprint(cfg, data)
+    resume_path = Path(resume_path) if resume_path else None
+    start, history = _resume(resume_path, fingerprint, model, opt, out.name)
+    rng = np.random.default_rng([int(cfg["seed"]), start])
+    eval_rng = np.random.default_rng(int(cfg["seed"]) + 1)
+    val_pairs = sample_pairs(eval_rng, val_idx, min(2048, 8 * batch))
+    volts = ms.volts.astype(np.float32)
+    t0, load_s, running = time.perf_counter(), 0.0, []
+    model.train()
+    bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
+    for step in bar:
+        tl = time.perf_counter()
+        x, y = controller_batch(ms.masks, volts, *sample_pairs(rng, train_idx, batch), v_max, cfg["predicts"], device)
+        load_s += time.perf_counter() - tl
+        for group in opt.param_groups:
+            group["lr"] = cosine_lr(step, total, float(cfg["lr"]), int(cfg.get("warmup", 0)))
+        loss = loss_fn(model(x), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running.append(loss.item())
+        if (step + 1) % int(cfg["eval_every"]) == 0 or step + 1 == total:
+            val_loss, val_mae = _controller_val(model, ms, volts, val_pairs, v_max, cfg["predicts"], loss_fn, device)
+            record = {"step": step + 1, "epoch": round((step + 1) * batch / len(train_idx), 3),
+                      "train_loss": float(np.mean(running)), "val_loss": val_loss, "val_mae_volts": val_mae,
+                      "lr": opt.param_groups[0]["lr"]}
+            history.append(record)
+            running = []
+            bar.set_postfix(val_mae=f"{val_mae:.3f}V")
+            if on_eval:
+                on_eval(record)
+            model.train()
+            if resume_path and step + 1 < total:
+                save_checkpoint(resume_path, model, meta, {"optimizer": opt.state_dict(), "step": step + 1,
+                                                           "history": history, "fingerprint": fingerprint})
+    elapsed = time.perf_counter() - t0
+    save_checkpoint(out, model, meta, {"history": history})
+    if resume_path:
+        resume_path.unlink(missing_ok=True)
+    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
+            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "train_pairs": int(len(train_idx)),
+            "val_pairs": int(len(val_idx)), "meta": meta}
+
+
+@torch.no_grad()
+def _controller_val(model, ms, volts, pairs, v_max, predicts, loss_fn, device) -> tuple[float, float]:
+    model.eval()
+    losses, errs = [], []
+    for i in range(0, len(pairs[0]), 256):
+        a, p = pairs[0][i:i + 256], pairs[1][i:i + 256]
+        x, y = controller_batch(ms.masks, volts, a, p, v_max, predicts, device)
+        out = model(x)
+        losses.append(loss_fn(out, y).item() * len(a))
+        errs.append((out - y).abs().mul(v_max).mean(1).cpu().numpy())
+    n = len(pairs[0])
+    return float(sum(losses) / n), float(np.concatenate(errs).mean())
+
+
+def evaluate_controller(controller: Controller, ms: MaskSet, anchors: np.ndarray, partners: np.ndarray,
+                        seed: int = 0) -> dict:
+    """MAE of v̂ against the partner's voltage on given pairs (unpacked `ms`), split into common mode
+    (mean of the three voltages) and differential part; anchor dependence = MAE with the anchors
+    shuffled across the pairs minus the plain MAE (≈ 0: the model ignores the current state)."""
+    def estimate(a: np.ndarray, p: np.ndarray) -> np.ndarray:
+        out = [controller.estimate(ms.masks[a[i:i + 256]], ms.masks[p[i:i + 256]], ms.volts[a[i:i + 256]])
+               for i in range(0, len(a), 256)]
+        return np.concatenate(out)
+
+    truth = ms.volts[partners].astype(float)
+    v_hat = estimate(anchors, partners)
+    shuffled = estimate(np.random.default_rng(seed).permutation(anchors), partners)
+    err = v_hat - truth
+    mae = float(np.abs(err).mean())
+    common = np.abs(v_hat.mean(1) - truth.mean(1)).mean()
+    diff = np.abs((v_hat - v_hat.mean(1, keepdims=True)) - (truth - truth.mean(1, keepdims=True))).mean()
+    return {"mae_volts": round(mae, 4), "mae_per_muscle": dict(zip(MUSCLES, np.abs(err).mean(0).round(4).tolist(),
+                                                                   strict=True)),
+            "mae_common_mode_volts": round(float(common), 4), "mae_differential_volts": round(float(diff), 4),
+            "anchor_dependence_volts": round(float(np.abs(shuffled - truth).mean()) - mae, 4), "pairs": len(anchors)}
+
+
+# --- reconstructor ------------------------------------------------------------------------------
+def dice_loss(logits: torch.Tensor, target: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
+    """1 − Dice of sigmoid(logits) against a binary target, per sample, averaged."""
+    p = torch.sigmoid(logits).flatten(1)
+    t = target.float().flatten(1)
+    return (1 - (2 * (p * t).sum(1) + eps) / (p.sum(1) + t.sum(1) + eps)).mean()
+
+
+def bce_dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return nn.functional.binary_cross_entropy_with_logits(logits, target.float()) + dice_loss(logits, target)
+
+
+def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
+                        on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
+    """Train the three channel reconstructors together on the (augmented) mask set."""
+    data, out = Path(data), Path(out)
+    device = torch.device(device)
+    torch.manual_seed(int(cfg["seed"]))
+    ms = load_maskset(data, unpack=False)
+    v_max = float(ms.meta["v_max"])
+    train_idx, val_idx = split_by_base(ms.base, float(cfg["val_fraction"]), int(cfg["split_seed"]))
+    meta = {"kind": "reconstructor", "arch": dict(cfg["arch"]), "patch": ms.meta["patch"], "v_max": v_max,
+            "channel_order": list(MUSCLES), "trained_on": data.name,
+            "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])}}
+    model = Reconstructor(int(cfg["arch"]["base"])).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
+    total, batch = int(cfg["iterations"]), int(cfg["batch_size"])
+    fingerprint = _fingerprint(cfg, data)
+    resume_path = Path(resume_path) if resume_path else None
+    start, history = _resume(resume_path, fingerprint, model, opt, out.name)
+    rng = np.random.default_rng([int(cfg["seed"]), start])
+    val_sel = np.random.default_rng(int(cfg["seed"]) + 1).choice(val_idx, min(512, len(val_idx)), replace=False)
+    volts = torch.from_numpy(ms.volts.astype(np.float32))
+    t0, load_s, running = time.perf_counter(), 0.0, []
+    model.train()
+    bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
+    for step in bar:
+        tl = time.perf_counter()
+        idx = rng.choice(train_idx, batch)
+        masks = torch.from_numpy(unpack(ms.masks[idx])).to(device)
+        v = volts[idx].to(device)
+        load_s += time.perf_counter() - tl
+        for group in opt.param_groups:
+            group["lr"] = cosine_lr(step, total, float(cfg["lr"]))
+        loss = sum(bce_dice_loss(model(reconstructor_input(masks, v, c, v_max), c), masks[:, c]) for c in range(3)) / 3
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running.append(loss.item())
+        if (step + 1) % int(cfg["eval_every"]) == 0 or step + 1 == total:
+            filler = MaskFiller(model, meta, device)
+            scores = reconstruction_scores(filler, unpack(ms.masks[val_sel]), ms.volts[val_sel])
+            model.train()
+            record = {"step": step + 1, "epoch": round((step + 1) * batch / len(train_idx), 3),
+                      "train_loss": float(np.mean(running)), **{f"val_iou_{k}": v for k, v in scores["iou"].items()}}
+            history.append(record)
+            running = []
+            bar.set_postfix(iou=f"{np.mean(list(scores['iou'].values())):.3f}")
+            if on_eval:
+                on_eval(record)
+            if resume_path and step + 1 < total:
+                save_checkpoint(resume_path, model, meta, {"optimizer": opt.state_dict(), "step": step + 1,
+                                                           "history": history, "fingerprint": fingerprint})
+    elapsed = time.perf_counter() - t0
+    save_checkpoint(out, model, meta, {"history": history})
+    if resume_path:
+        resume_path.unlink(missing_ok=True)
+    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
+            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "meta": meta}
+
+
+def reconstruction_scores(filler: MaskFiller, masks: np.ndarray, volts: np.ndarray) -> dict:
+    """IoU and Dice of each channel reconstructed from the other two, keyed by the missing channel."""
+    iou, dice = {}, {}
+    for c, name in enumerate(MUSCLES):
+        found = np.ones((len(masks), 3), bool)
+        found[:, c] = False
+        pred = np.concatenate([filler.fill(masks[i:i + 128], found[i:i + 128], volts[i:i + 128])[0][:, c]
+                               for i in range(0, len(masks), 128)])
+        truth = masks[:, c]
+        inter = (pred & truth).reshape(len(masks), -1).sum(1)
+        union = (pred | truth).reshape(len(masks), -1).sum(1)
+        total = pred.reshape(len(masks), -1).sum(1) + truth.reshape(len(masks), -1).sum(1)
+        iou[name] = round(float(np.mean(np.where(union > 0, inter / np.maximum(union, 1), 1.0))), 4)
+        dice[name] = round(float(np.mean(np.where(total > 0, 2 * inter / np.maximum(total, 1), 1.0))), 4)
+    return {"iou": iou, "dice": dice}

@@ -1,0 +1,74 @@
+"""Stage `learning_metrics`: both controllers and the reconstructor on held-out pairs.
+
+    python -m src.stages.learning_metrics --models models --data data/learning --out reports/learning/metrics.json
+
+Held-out = the grid samples that the split (stored in every checkpoint) kept out of training, for
+both controllers alike. "Clean" pairs are two un-augmented held-out samples; "augmented" pairs are
+drawn from the held-out samples' augmented copies — what a downstream module looks like.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from src.config import load_params
+from src.data import atomic
+from src.learning.maskset import load_maskset
+from src.learning.models import Controller, MaskFiller
+from src.learning.train import evaluate_controller, reconstruction_scores, split_by_base
+from src.perception.segmenter import default_device
+
+log = logging.getLogger("learning_metrics")
+
+
+def held_out(ms, meta: dict) -> np.ndarray:
+    return split_by_base(ms.base, meta["split"]["val_fraction"], meta["split"]["seed"])[1]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--models", default="models")
+    ap.add_argument("--data", default="data/learning")
+    ap.add_argument("--out", default="reports/learning/metrics.json")
+    ap.add_argument("--reports", default="reports/learning", help="where the training stages wrote train_s")
+    ap.add_argument("--params", default="params.yaml")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_flush_denormal(True)
+    p = load_params("learning_metrics", args.params)
+    models, data, device = Path(args.models), Path(args.data), default_device()
+    clean, augmented = load_maskset(data / "noaug.npz"), load_maskset(data / "augmented.npz")
+    rng = np.random.default_rng(int(p["seed"]))
+    metrics: dict = {}
+    timing = {}
+    for name, key in (("controller_paper", "controller"), ("controller_paper_noaug", "controller_noaug")):
+        ctrl = Controller.load(models / f"{name}.pt", device)
+        n = int(p["pairs"])
+        for suffix, ms in (("", clean), ("_augmented_pairs", augmented)):
+            idx = held_out(ms, ctrl.meta)
+            res = evaluate_controller(ctrl, ms, rng.choice(idx, n), rng.choice(idx, n), int(p["seed"]))
+            metrics[f"{key}_val_mae_volts{suffix}"] = res["mae_volts"]
+            metrics[f"{key}_val{suffix or '_clean_pairs'}"] = res
+    filler = MaskFiller.load(models / "reconstructor.pt", device)
+    idx = held_out(augmented, filler.meta)
+    sel = rng.choice(idx, min(int(p["pairs"]), len(idx)), replace=False)
+    scores = reconstruction_scores(filler, augmented.masks[sel], augmented.volts[sel])
+    metrics["reconstructor_val_iou"], metrics["reconstructor_val_dice"] = scores["iou"], scores["dice"]
+    metrics["anchor_dependence_volts"] = {k: metrics[f"{k}_val_clean_pairs"]["anchor_dependence_volts"]
+                                          for k in ("controller", "controller_noaug")}
+    for section in ("controller_paper", "controller_paper_noaug", "reconstructor"):
+        train_report = Path(args.reports) / f"{section}.json"
+        timing[section] = json.loads(train_report.read_text())["train_s"] if train_report.exists() else None
+    metrics["training_time_s"] = timing
+    atomic.write_json(args.out, metrics)
+    log.info("%s", json.dumps({k: v for k, v in metrics.items() if "mae_volts" in k or "reconstructor" in k}))
+
+
+if __name__ == "__main__":
+    main()
