@@ -1,0 +1,208 @@
+"""Mask sets, augmentation, the controller's input layout and pairing, training round trips, losses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from src.learning.augment import augment, module_geometry
+from src.learning.maskset import MaskSet, load_maskset, save_maskset
+from src.learning.models import (
+    Controller,
+    MaskFiller,
+    Reconstructor,
+    VoltagePredictor,
+    control_update,
+    controller_input,
+    reconstructor_input,
+    save_checkpoint,
+)
+from src.learning.train import (
+    bce_dice_loss,
+    controller_batch,
+    dice_loss,
+    evaluate_controller,
+    split_by_base,
+    train_controller,
+    train_reconstructor,
+)
+
+SIZE = 32
+
+
+def synthetic_set(n: int = 40, seed: int = 0) -> MaskSet:
+    """Three vertical bars whose x position and length follow the three voltages."""
+    rng = np.random.default_rng(seed)
+    volts = rng.choice(np.arange(0, 5.01, 0.5), size=(n, 3)).astype(np.float32)
+    masks = np.zeros((n, 3, SIZE, SIZE), bool)
+    for i, v in enumerate(volts):
+        for c in range(3):
+            x = 4 + 10 * c + int(v[c])
+            masks[i, c, 4:28 - int(v[c]), x:x + 3] = True
+    meta = {"patch": {"size": SIZE, "margin": 0.15, "feather": 0.12}, "v_max": 5.0, "source": "synthetic"}
+    return MaskSet(masks, volts, np.arange(n), [f"s{i}" for i in range(n)], meta)
+
+
+def test_maskset_round_trip_is_bit_packed(tmp_path):
+    ms = synthetic_set()
+    save_maskset(tmp_path / "s.npz", ms)
+    back = load_maskset(tmp_path / "s.npz")
+    assert np.array_equal(back.masks, ms.masks) and np.array_equal(back.volts, ms.volts)
+    assert back.meta["channel_order"] == ["left", "center", "right"] and back.ids == ms.ids
+    assert (tmp_path / "s.npz").stat().st_size < ms.masks.size / 6  # 1 bit per pixel plus headers
+    packed = load_maskset(tmp_path / "s.npz", unpack=False)
+    assert packed.masks.shape == (40, 3, SIZE, SIZE // 8) and packed.masks.dtype == np.uint8
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        load_maskset(tmp_path / "nope.npz")
+
+
+def test_controller_input_layout_and_voltage_map():
+    cur = torch.zeros(2, 3, 8, 8, dtype=torch.bool)
+    cur[:, 0] = True
+    tgt = torch.zeros(2, 3, 8, 8, dtype=torch.bool)
+    tgt[:, 2, 0, 0] = True
+    x = controller_input(cur, tgt, torch.tensor([[5.0, 2.5, 0.0], [1.0, 0.0, 4.0]]), v_max=5.0)
+    assert x.shape == (2, 9, 8, 8)
+    assert x[:, 0].min() == 1 and x[:, 1:3].max() == 0  # current L, C, R
+    assert x[0, 5, 0, 0] == 1 and x[:, 3:5].max() == 0  # target L, C, R
+    assert torch.allclose(x[0, 6:9, 3, 5], torch.tensor([1.0, 0.5, 0.0]))  # v / V_max broadcast
+    assert torch.allclose(x[1, 6:9].flatten(1).std(1), torch.zeros(3))
+    r = reconstructor_input(cur, torch.tensor([[5.0, 2.5, 0.0], [1.0, 0.0, 4.0]]), missing=1, v_max=5.0)
+    assert r.shape == (2, 5, 8, 8) and r[:, 0].min() == 1 and r[:, 1].max() == 0  # L, R present
+
+
+def test_anchor_partner_pairing():
+    ms = synthetic_set(10)
+    packed = np.packbits(ms.masks, axis=-1)
+    anchors, partners = np.array([1, 2, 3]), np.array([7, 8, 9])
+    x, y = controller_batch(packed, ms.volts, anchors, partners, 5.0, "absolute", torch.device("cpu"))
+    assert torch.equal(x[:, :3].bool(), torch.from_numpy(ms.masks[anchors]))
+    assert torch.equal(x[:, 3:6].bool(), torch.from_numpy(ms.masks[partners]))
+    assert torch.allclose(x[:, 6:9, 0, 0], torch.from_numpy(ms.volts[anchors]) / 5)
+    assert torch.allclose(y, torch.from_numpy(ms.volts[partners]) / 5)
+    _, dy = controller_batch(packed, ms.volts, anchors, partners, 5.0, "delta", torch.device("cpu"))
+    assert torch.allclose(dy, torch.from_numpy(ms.volts[partners] - ms.volts[anchors]) / 5)
+
+
+def test_split_never_puts_copies_of_one_sample_on_both_sides():
+    base = np.repeat(np.arange(50), 20)
+    train, val = split_by_base(base, 0.1, 0)
+    assert len(set(base[train]) & set(base[val])) == 0
+    assert len(set(base[val])) == 5 and len(train) + len(val) == len(base)
+    assert np.array_equal(split_by_base(base, 0.1, 0)[1], val)
+
+
+def test_augmentation_is_deterministic_binary_and_identical_across_channels():
+    ms = synthetic_set(6)
+    same = MaskSet(np.repeat(ms.masks[:, :1], 3, axis=1), ms.volts, ms.base, ms.ids, dict(ms.meta))
+    a = augment(same, 5, 30.0, 0.1, None, seed=3)
+    b = augment(same, 5, 30.0, 0.1, None, seed=3)
+    assert np.array_equal(a.masks, b.masks) and a.masks.dtype == bool
+    assert len(a) == 30 and np.array_equal(a.base, np.repeat(same.base, 5))
+    assert np.array_equal(a.volts[:5], same.volts[[0] * 5])
+    assert np.array_equal(a.masks[0], same.masks[0])  # copy 0 is the original
+    assert np.array_equal(a.masks[:, 0], a.masks[:, 1]) and np.array_equal(a.masks[:, 1], a.masks[:, 2])
+    moved = [k for k in range(1, 5) if not np.array_equal(a.masks[k, 0], same.masks[0, 0])]
+    assert moved  # the copies really are transformed
+    area = same.masks[0, 0].sum()
+    assert all(abs(int(a.masks[k, 0].sum()) - int(area)) < 0.35 * area for k in moved)  # rigid, no blur
+    assert a.meta["augmentation"]["factor"] == 5
+    assert not np.array_equal(augment(same, 5, 30.0, 0.1, None, seed=4).masks, a.masks)
+
+
+def test_module_geometry_measures_tilt_and_offset():
+    m = np.zeros((96, 96), bool)
+    m[20:76, 44:52] = True  # upright bar at the centre
+    tilt, dx, dy, _ = module_geometry(m)
+    assert abs(tilt) < 1 and abs(dx) < 0.01 and abs(dy) < 0.01
+    import cv2
+
+    rot = cv2.warpAffine(m.astype(np.uint8), cv2.getRotationMatrix2D((48, 48), 30, 1.0), (96, 96)) > 0
+    assert abs(abs(module_geometry(rot)[0]) - 30) < 3
+
+
+def test_losses_on_hand_made_cases():
+    target = torch.zeros(1, 8, 8)
+    target[0, 2:6, 2:6] = 1
+    perfect = (target * 2 - 1) * 20
+    assert dice_loss(perfect, target) < 1e-3 and bce_dice_loss(perfect, target) < 1e-3
+    inverted = -perfect
+    assert dice_loss(inverted, target) > 0.95 and bce_dice_loss(inverted, target) > 10
+    half = torch.zeros(1, 8, 8)
+    assert abs(dice_loss(half, target).item() - (1 - 2 * 8 / (32 + 16 + 1) - 1 / 49)) < 0.05
+
+
+def test_control_update_gain_clipping_and_nan():
+    v = np.array([[1.0, 4.0, 2.0]])
+    assert np.allclose(control_update(v, np.array([[3.0, 0.0, 2.0]]), 0.5, 5.0), [[2.0, 2.0, 2.0]])
+    assert np.allclose(control_update(v, np.array([[30.0, -9.0, 2.0]]), 1.0, 5.0), [[5.0, 0.0, 2.0]])
+    assert np.allclose(control_update(v, np.array([[np.nan, np.inf, 3.0]]), 0.5, 5.0), [[1.0, 4.0, 2.5]])
+
+
+def _cfg(**kw) -> dict:
+    cfg = {"kind": "controller", "variant": "paper", "arch": {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.1},
+           "pairs": "random", "predicts": "absolute", "gain": 0.5, "iterations": 6, "batch_size": 8, "lr": 1e-3,
+           "warmup": 1, "smooth_l1_beta": 0.1, "eval_every": 2, "val_fraction": 0.2, "split_seed": 0, "seed": 0}
+    return cfg | kw
+
+
+def test_controller_train_round_trip_and_resume(tmp_path):
+    save_maskset(tmp_path / "s.npz", synthetic_set())
+    out, resume = tmp_path / "c.pt", tmp_path / "resume" / "c.pt"
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_four(record: dict) -> None:
+        if record["step"] == 4:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train_controller(_cfg(), tmp_path / "s.npz", out, resume, on_eval=stop_at_four)
+    assert resume.exists()
+    result = train_controller(_cfg(), tmp_path / "s.npz", out, resume)
+    assert result["resumed_from"] == 2 and [r["step"] for r in result["history"]] == [2, 4, 6]
+    assert not resume.exists()
+    ckpt = torch.load(out, weights_only=True)
+    assert ckpt["meta"]["patch"]["size"] == SIZE and ckpt["meta"]["v_max"] == 5.0
+    ctrl = Controller.load(out)
+    ms = synthetic_set()
+    v_hat = ctrl.estimate(ms.masks[:4], ms.masks[4:8], ms.volts[:4])
+    assert v_hat.shape == (4, 3) and np.isfinite(v_hat).all()
+    nxt = ctrl.next_volts(ms.masks[:4], ms.masks[4:8], ms.volts[:4])
+    assert nxt.min() >= 0 and nxt.max() <= 5
+    metrics = evaluate_controller(ctrl, ms, np.arange(10), np.arange(10, 20))
+    assert {"mae_volts", "mae_common_mode_volts", "mae_differential_volts", "anchor_dependence_volts"} <= set(metrics)
+
+
+def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    model = VoltagePredictor(9, (8, 8, 8), 8, 0.0)
+    meta = {"kind": "controller", "variant": "paper", "arch": {"channels": [8, 8, 8], "hidden": 8, "dropout": 0.0},
+            "patch": {"size": SIZE}, "gain": 0.5, "predicts": "absolute"}
+    masks = synthetic_set(2).masks
+    outs = []
+    for v_max in (5.0, 10.0):
+        save_checkpoint(tmp_path / "c.pt", model, meta | {"v_max": v_max})
+        ctrl = Controller.load(tmp_path / "c.pt")
+        outs.append(ctrl.estimate(masks, masks, np.array([[5.0, 5.0, 5.0]] * 2)))
+    # the same network sees v/V_max = 1 vs 0.5 and scales its output by V_max: the results differ
+    assert not np.allclose(outs[0], outs[1])
+    with pytest.raises(ValueError, match="not a reconstructor checkpoint"):
+        MaskFiller.load(tmp_path / "c.pt")
+
+
+def test_reconstructor_trains_and_fills_only_single_missing_channels(tmp_path):
+    save_maskset(tmp_path / "s.npz", synthetic_set())
+    cfg = {"kind": "reconstructor", "arch": {"base": 4}, "iterations": 4, "batch_size": 4, "lr": 1e-3,
+           "eval_every": 2, "val_fraction": 0.2, "split_seed": 0, "seed": 0}
+    result = train_reconstructor(cfg, tmp_path / "s.npz", tmp_path / "r.pt")
+    assert len(result["history"]) == 2 and "val_iou_left" in result["history"][-1]
+    filler = MaskFiller.load(tmp_path / "r.pt")
+    ms = synthetic_set(3)
+    found = np.array([[False, True, True], [True, True, True], [False, False, True]])
+    masks, filled = filler.fill(ms.masks, found, ms.volts)
+    assert filled.tolist() == [[True, False, False], [False, False, False], [False, False, False]]
+    assert np.array_equal(masks[1], ms.masks[1]) and np.array_equal(masks[2], ms.masks[2])
+    assert isinstance(filler.model, Reconstructor)
