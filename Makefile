@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-$(shell cat requirements.txt | cksum | cut -d' ' -f
 export PATH := $(BIN):$(PATH)
 export MUJOCO_GL ?= egl
 
-.PHONY: venv repro smoke test lint bench calibrate firmware-test
+.PHONY: venv repro smoke test lint bench calibrate firmware-test mlflow-ui
 
 $(STAMP): requirements.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,9 @@ bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
 
 calibrate: venv      ## the sim's calibration figures against the paper's robot
 	python -m src.rig.sim calibrate
+
+mlflow-ui: venv      ## browse runs: http://127.0.0.1:5000 (localhost only)
+	mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
 
 firmware-test:       ## host-compiled firmware protocol tests (also run by `make test` through pytest)
 	$(MAKE) -C firmware test
