@@ -93,20 +93,25 @@ def _resume(path: Path | None, fingerprint: str, model: nn.Module, opt: torch.op
     return int(state["step"]), list(state["history"])
 
 
+def _setup(cfg: dict, data: Path) -> tuple[MaskSet, np.ndarray, np.ndarray, dict]:
+    """The packed mask set, its train/val split, and the meta every checkpoint trained on it carries."""
+    torch.manual_seed(int(cfg["seed"]))
+    ms = load_maskset(data, unpack=False)
+    train_idx, val_idx = split_by_base(ms.base, float(cfg["val_fraction"]), int(cfg["split_seed"]))
+    meta = {"kind": cfg["kind"], "arch": dict(cfg["arch"]), "patch": ms.meta["patch"], "v_max": float(ms.meta["v_max"]),
+            "channel_order": list(MUSCLES), "trained_on": data.name,
+            "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])}}
+    return ms, train_idx, val_idx, meta
+
+
 def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
                      on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
     """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
-    data, out = Path(data), Path(out)
-    device = torch.device(device)
-    torch.manual_seed(int(cfg["seed"]))
-    ms = load_maskset(data, unpack=False)
-    v_max = float(ms.meta["v_max"])
-    train_idx, val_idx = split_by_base(ms.base, float(cfg["val_fraction"]), int(cfg["split_seed"]))
-    meta = {"kind": "controller", "variant": cfg["variant"], "arch": dict(cfg["arch"]), "patch": ms.meta["patch"],
-            "v_max": v_max, "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
-            "channel_order": list(MUSCLES), "augmentation": ms.meta.get("augmentation"),
-            "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])},
-            "trained_on": data.name}
+    data, out, device = Path(data), Path(out), torch.device(device)
+    ms, train_idx, val_idx, meta = _setup(cfg, data)
+    v_max = meta["v_max"]
+    meta |= {"variant": cfg["variant"], "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
+             "augmentation": ms.meta.get("augmentation")}
     model = build_predictor(meta).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 0)))
     loss_fn = nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
@@ -207,15 +212,9 @@ def bce_dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
                         on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
     """Train the three channel reconstructors together on the (augmented) mask set."""
-    data, out = Path(data), Path(out)
-    device = torch.device(device)
-    torch.manual_seed(int(cfg["seed"]))
-    ms = load_maskset(data, unpack=False)
-    v_max = float(ms.meta["v_max"])
-    train_idx, val_idx = split_by_base(ms.base, float(cfg["val_fraction"]), int(cfg["split_seed"]))
-    meta = {"kind": "reconstructor", "arch": dict(cfg["arch"]), "patch": ms.meta["patch"], "v_max": v_max,
-            "channel_order": list(MUSCLES), "trained_on": data.name,
-            "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])}}
+    data, out, device = Path(data), Path(out), torch.device(device)
+    ms, train_idx, val_idx, meta = _setup(cfg, data)
+    v_max = meta["v_max"]
     model = Reconstructor(int(cfg["arch"]["base"])).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
     total, batch = int(cfg["iterations"]), int(cfg["batch_size"])
