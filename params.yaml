@@ -9,6 +9,7 @@ capture:
   grid_step_v: 0.5         # {0, 0.5, ..., 5}^3 = 1331 single-module samples
   poses_per_n: 50
   module_counts: [1, 2, 3, 4, 5]
+  pose_coherence: [0.0, 1.0]   # share of one pattern common to all modules: 0 independent, 1 all bend alike
   seed: 0
   heldout_per_n: 20        # fresh poses with their own seed, for evaluation only
   heldout_seed: 1

@@ -32,6 +32,10 @@ def test_default_plans_have_the_paper_sizes():
     assert all(0 <= v <= 5 for s in poses for t in s.volts for v in t)
     assert len({s.seed for s in grid + poses}) == len(grid) + len(poses)
     assert pose_plan(3, [2], 5.0, 0) == pose_plan(3, [2], 5.0, 0)
+    coherent = pose_plan(5, [4], 5.0, 0, coherence=(1.0, 1.0))
+    assert all(len(set(s.volts)) == 1 for s in coherent)  # the whole robot bends one way
+    independent = pose_plan(5, [4], 5.0, 0, coherence=(0.0, 0.0))
+    assert all(len(set(s.volts)) == 4 for s in independent)
 
 
 def _smoke_params(tmp_path: Path) -> Path:

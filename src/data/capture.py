@@ -56,13 +56,22 @@ def grid_plan(step_v: float, v_max: float, seed: int) -> list[Sample]:
     ]
 
 
-def pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int) -> list[Sample]:
-    """`per_n` uniformly random voltage patterns for each module count, seeded per (seed, N)."""
+def pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int,
+              coherence: tuple[float, float] = (0.0, 1.0)) -> list[Sample]:
+    """`per_n` random voltage patterns for each module count, seeded per (seed, N).
+
+    Each pose mixes one pattern shared by all modules with one per module, v_m = a·shared + (1 − a)·own,
+    a drawn from `coherence`: a = 0 gives independent modules (bends that mostly cancel along the
+    chain), a = 1 the whole robot bending one way, as in the experiments' target postures.
+    """
     plan = []
+    lo, hi = coherence
     for n in module_counts:
         rng = np.random.default_rng([seed, n])
         for i in range(per_n):
-            v = np.round(rng.uniform(0.0, v_max, size=(n, 3)), 3)
+            a = rng.uniform(lo, hi)
+            shared, own = rng.uniform(0.0, v_max, size=(1, 3)), rng.uniform(0.0, v_max, size=(n, 3))
+            v = np.round(a * shared + (1 - a) * own, 3)
             plan.append(Sample(f"pose_n{n}_{i:03d}", n, tuple(map(tuple, v.tolist())),
                                seed * 1_000_003 + 100_000 * n + i))
     return plan

@@ -45,12 +45,14 @@ def run_capture(params: dict, out: str | Path) -> dict:
         summary["grid"] = capture_set(grid, out / "grid", rig_for, rig_hash, desc="grid")
         summary["grid_s"] = round(time.perf_counter() - t0, 1)
         t0 = time.perf_counter()
-        poses = pose_plan(int(params["poses_per_n"]), params["module_counts"], v_max, int(params["seed"]))
+        coherence = tuple(params["pose_coherence"])
+        poses = pose_plan(int(params["poses_per_n"]), params["module_counts"], v_max, int(params["seed"]), coherence)
         summary["poses"] = capture_set(poses, out / "poses", rig_for, rig_hash, annotate=True, desc="poses")
         summary["poses_s"] = round(time.perf_counter() - t0, 1)
         # Held-out poses with their own seed: evaluation only, never trained on.
         t0 = time.perf_counter()
-        heldout = pose_plan(int(params["heldout_per_n"]), params["module_counts"], v_max, int(params["heldout_seed"]))
+        heldout = pose_plan(int(params["heldout_per_n"]), params["module_counts"], v_max, int(params["heldout_seed"]),
+                            coherence)
         summary["heldout"] = capture_set(heldout, out / "heldout", rig_for, rig_hash, annotate=True, desc="held-out")
         summary["heldout_s"] = round(time.perf_counter() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
