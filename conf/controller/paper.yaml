@@ -1,0 +1,7 @@
+# The paper's controller (SPEC §4): learned perception, the voltage predictor trained on the
+# augmented single-module masks, and the reconstructor for a module's one missing mask channel.
+kind: learned              # learned: the voltage predictor; ibvs: the model-free baseline
+checkpoint: controller_paper.pt   # under models_dir
+perception: learned        # learned: the two segmenters; oracle: the sim's ground-truth masks
+reconstruct: true          # fill a module's single missing channel with models_dir/reconstructor.pt
+gain: null                 # K in v <- clip(v + K (v_hat - v), 0, V_max); null: the checkpoint's (0.5)

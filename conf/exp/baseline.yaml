@@ -1,0 +1,16 @@
+# The baseline a lab would otherwise use (model-free IBVS with a Broyden-estimated Jacobian) beside
+# the paper's controller: same targets, same rig, same number of control steps. The baseline also
+# spends 3N probe captures before its first step (reported).
+defaults:
+  - /controller@variants.paper: paper
+  - /controller@variants.ibvs_broyden: ibvs_broyden
+  - _self_
+
+name: baseline
+title: Baseline, IBVS with a Broyden Jacobian
+module_counts: [1, 2, 3, 4, 5]
+postures: [twisted, forward, rightward, leftward, backward]
+trials: 1
+conditions:
+  nominal: {}
+mask_drop: null

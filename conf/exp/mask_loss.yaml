@@ -1,0 +1,18 @@
+# Mask loss (paper Fig. 8): one channel of every current mask removed before the controller sees it,
+# with and without the reconstructor filling it back in. The target masks stay whole.
+defaults:
+  - /controller@variants.without_reconstruction: paper
+  - /controller@variants.with_reconstruction: paper
+  - _self_
+
+name: mask_loss
+title: Mask loss (left channel removed)
+module_counts: [1, 3, 5]
+postures: [twisted, forward, rightward, leftward, backward]
+trials: 1
+conditions:
+  nominal: {}
+mask_drop: {channel: left}
+variants:
+  without_reconstruction: {reconstruct: false}
+  with_reconstruction: {reconstruct: true}

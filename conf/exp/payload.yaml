@@ -1,0 +1,17 @@
+# Payload (paper Fig. 7): 0.5 kg hung from the tip of the 5-module robot while controlling toward
+# targets captured without it; `nominal` is the reference.
+defaults:
+  - /controller@variants.paper: paper
+  - _self_
+
+name: payload
+title: Payload 0.5 kg, 5 modules
+module_counts: [5]
+postures: [twisted, forward, rightward, leftward, backward]
+trials: 1
+conditions:
+  nominal: {}
+  payload:
+    physics: {payload_kg: 0.5}
+    instructions: Hang the 0.5 kg mass from the tip plate.
+mask_drop: null

@@ -1,0 +1,133 @@
+"""Controllers that turn (current frame, current volts) into the next command, given a target frame.
+
+`WholeBodyController` is the paper's (SPEC §4): perception → actuator masks → (optional) mask
+reconstruction → one batched voltage-predictor pass for all modules → v ← clip(v + K(v̂ − v), 0, V_max).
+The target frame is perceived once, in `set_target`. A step whose image shows a different number of
+modules than the target is skipped: the command stays what it was (the loop decides when to give up).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from src.control.perception import FramePerception
+from src.learning.models import Controller, MaskFiller, control_update
+from src.perception.pipeline import Observation
+from src.rig.base import MUSCLES, Frame, Rig
+
+
+class TargetError(ValueError):
+    """The target cannot be controlled toward (no modules found, or not the robot's module count)."""
+
+
+@dataclass
+class StepResult:
+    """One control step's outcome. `volts` is the next command, always within [0, V_max]."""
+
+    volts: np.ndarray
+    skipped: bool = False
+    reason: str = ""
+    n_detected: int = 0
+    v_hat: np.ndarray | None = None
+    found: np.ndarray | None = None  # (N, 3) channels the perception formed
+    filled: np.ndarray | None = None  # (N, 3) channels the reconstructor filled in
+    timing_ms: dict = field(default_factory=dict)
+
+
+def _ms(t0: float) -> float:
+    return round(1000.0 * (time.perf_counter() - t0), 2)
+
+
+class VisualController(ABC):
+    """Shared by every controller: perceive the target once, then one step per control period."""
+
+    def __init__(self, perception: FramePerception, v_max: float, name: str = "") -> None:
+        self.perception, self.v_max, self.name = perception, float(v_max), name
+        self.target: Observation | None = None
+
+    def set_target(self, frame: Frame, n_modules: int | None = None) -> Observation:
+        """Perceive the target image (once per run); `n_modules`: the robot's, when known."""
+        obs = self.perception.observe(frame)
+        if obs.n_modules == 0:
+            raise TargetError("target image: no modules detected")
+        if n_modules is not None and obs.n_modules != n_modules:
+            raise TargetError(f"target image: {obs.n_modules} modules detected, the robot has {n_modules}")
+        self.target = obs
+        self._on_target(obs)
+        return obs
+
+    def _on_target(self, obs: Observation) -> None:
+        """Hook for controllers that precompute something from the target."""
+
+    def prepare(self, rig: Rig, frame: Frame, volts: np.ndarray) -> int:
+        """Run before the first step with the rig at `volts` showing `frame`; returns extra captures used."""
+        return 0
+
+    def _observe(self, frame: Frame, volts: np.ndarray) -> tuple[Observation | None, StepResult | None, float]:
+        """The current observation, or a skipped step when the module count differs from the target's."""
+        if self.target is None:
+            raise RuntimeError(f"controller {self.name!r}: set_target() before step()")
+        t0 = time.perf_counter()
+        obs = self.perception.observe(frame)
+        perception_ms = _ms(t0)
+        if obs.n_modules != self.target.n_modules:
+            skipped = StepResult(np.array(volts, float), skipped=True, n_detected=obs.n_modules,
+                                 reason=f"the image shows {obs.n_modules} modules, the target {self.target.n_modules}",
+                                 timing_ms={"perception_ms": perception_ms, "compute_ms": perception_ms})
+            return None, skipped, perception_ms
+        return obs, None, perception_ms
+
+    @abstractmethod
+    def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
+        """The next command for the robot showing `frame` under `volts` ((N, 3))."""
+
+
+class WholeBodyController(VisualController):
+    """The paper's controller: one voltage predictor shared by every module patch."""
+
+    def __init__(self, perception: FramePerception, predictor: Controller, *, filler: MaskFiller | None = None,
+                 gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
+                 name: str = "") -> None:
+        v_max = predictor.v_max if v_max is None else float(v_max)
+        if abs(v_max - predictor.v_max) > 1e-9:
+            raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
+                             f"{v_max} V")
+        if perception.patch.size != predictor.patch_size:
+            raise ValueError(f"controller {name!r}: trained on {predictor.patch_size}-px patches, the perception "
+                             f"cuts {perception.patch.size}-px patches")
+        if filler is not None and abs(filler.v_max - v_max) > 1e-9:
+            raise ValueError(f"controller {name!r}: reconstructor trained for V_max = {filler.v_max} V, not {v_max}")
+        if drop_channel is not None and drop_channel not in range(3):
+            raise ValueError(f"drop_channel must be 0..2 ({'/'.join(MUSCLES)}), got {drop_channel!r}")
+        super().__init__(perception, v_max, name)
+        self.predictor, self.filler, self.drop_channel = predictor, filler, drop_channel
+        self.gain = predictor.gain if gain is None else float(gain)
+        if not 0.0 < self.gain <= 1.0:
+            raise ValueError(f"controller {name!r}: gain K = {self.gain} is outside (0, 1]")
+
+    def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
+        volts = np.asarray(volts, float)
+        obs, skipped, perception_ms = self._observe(frame, volts)
+        if skipped is not None:
+            return skipped
+        masks, found = obs.masks, obs.found
+        if self.drop_channel is not None:  # the mask-loss experiment: this channel never arrives
+            masks, found = masks.copy(), found.copy()
+            masks[:, self.drop_channel] = False
+            found[:, self.drop_channel] = False
+        t0 = time.perf_counter()
+        filled = np.zeros_like(found)
+        if self.filler is not None and not found.all():
+            masks, filled = self.filler.fill(masks, found, volts)
+        reconstruct_ms = _ms(t0)
+        t0 = time.perf_counter()
+        v_hat = self.predictor.estimate(masks, self.target.masks, volts)  # all modules in one batch
+        new = control_update(volts, v_hat, self.gain, self.v_max)
+        predict_ms = _ms(t0)
+        timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
+                  "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
+        return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled, timing_ms=timing)

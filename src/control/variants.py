@@ -1,0 +1,60 @@
+"""Controller variants are configuration (conf/controller/*.yaml): this turns one into a controller.
+
+    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, gain)
+    kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
+
+Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from src.config import ROOT, load_params
+from src.control.controller import VisualController, WholeBodyController
+from src.control.ibvs import BroydenIBVS
+from src.control.perception import FramePerception
+from src.learning.models import Controller, MaskFiller
+from src.perception.extractor import PatchConfig
+
+KEYS = {
+    "learned": {"kind", "checkpoint", "perception", "reconstruct", "gain"},
+    "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
+}
+
+
+def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict) -> FramePerception:
+    """Variants that perceive alike share one perception (the segmenters load once)."""
+    key = (kind, str(models)) if kind == "learned" else (kind, patch)
+    if key not in cache:
+        cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
+                                     actuator_ckpt=models / "actuator_segmenter.pt", patch=patch)
+    return cache[key]
+
+
+def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max: float,
+                     perception: str | None = None, drop_channel: int | None = None,
+                     cache: dict | None = None) -> VisualController:
+    """The controller `variant` describes; `perception` (learned/oracle) overrides the variant's."""
+    kind = variant.get("kind")
+    if kind not in KEYS:
+        raise ValueError(f"controller {name!r}: kind {kind!r} is not one of {sorted(KEYS)}")
+    unknown = set(variant) - KEYS[kind]
+    if unknown:
+        raise ValueError(f"controller {name!r}: unknown keys {sorted(unknown)} for kind {kind} "
+                         f"(expected {sorted(KEYS[kind])})")
+    models, cache = Path(models_dir), {} if cache is None else cache
+    perception_kind = perception or variant["perception"]
+    if kind == "learned":
+        predictor = Controller.load(models / variant["checkpoint"])
+        # the predictor's patches must be cut the way its training patches were: the checkpoint says how
+        patch = PatchConfig.from_dict(predictor.meta["patch"])
+        filler = MaskFiller.load(models / "reconstructor.pt") if variant["reconstruct"] else None
+        return WholeBodyController(_perception(perception_kind, models, patch, cache), predictor, filler=filler,
+                                   gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel, name=name)
+    if drop_channel is not None:
+        raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
+    patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))  # used by the oracle only
+    return BroydenIBVS(_perception(perception_kind, models, patch, cache), v_max, gain=variant["gain"],
+                       probe_v=variant["probe_v"], damping=variant["damping"], max_step_v=variant["max_step_v"],
+                       name=name)
