@@ -1,0 +1,111 @@
+"""Per-step metrics and their aggregation.
+
+Image metric (the paper's): MSE between the target and current RGB images (0..255 scale, mean over
+pixels and channels); normalized MSE = MSE_t / MSE_0. Its noise floor is the MSE between two captures
+of one pose. On the sim also the true shape error (mean distance between corresponding backbone
+points, and the tip distance, in mm) and per-module silhouette IoU against the target's label map.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from src.perception.extractor import background_color
+from src.rig import labels as L
+
+
+def image_mse(a: np.ndarray, b: np.ndarray) -> float:
+    if a.shape != b.shape:
+        raise ValueError(f"image MSE: target is {a.shape}, current image is {b.shape}")
+    d = a.astype(np.float32) - b.astype(np.float32)
+    return float(np.mean(d * d))
+
+
+def robot_silhouette(image: np.ndarray, labels: np.ndarray | None = None, threshold: float = 40.0) -> np.ndarray:
+    """Robot pixels: from the label map when there is one, else whatever differs from the background colour."""
+    if labels is not None:
+        return ((labels >= 1) & (labels < L.PLATE + L.MAX_MODULES)) | (labels == L.PAYLOAD)
+    diff = np.abs(image.astype(np.float32) - background_color(image).astype(np.float32)).max(-1)
+    return diff > threshold
+
+
+def module_ious(target_labels: np.ndarray, labels: np.ndarray, n_modules: int) -> list[float]:
+    """Silhouette IoU of each module (its three muscles) against the target's, module 1 = top."""
+    out = []
+    for m in range(n_modules):
+        a, b = L.module_mask(target_labels, m), L.module_mask(labels, m)
+        union = np.logical_or(a, b).sum()
+        out.append(float(np.logical_and(a, b).sum() / union) if union else 1.0)
+    return out
+
+
+def shape_errors_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tuple[float, float]:
+    """(mean backbone point distance, tip distance) in mm; the base point is excluded (it never moves)."""
+    if target_backbone.shape != backbone.shape:
+        raise ValueError(f"backbones differ in shape: {target_backbone.shape} vs {backbone.shape}")
+    d = np.linalg.norm(target_backbone[1:] - backbone[1:], axis=1)
+    return float(d.mean()), float(d[-1])
+
+
+def steps_to_fraction(curve: list[float] | np.ndarray, fraction: float = 0.9) -> int | None:
+    """First step whose reduction from step 0 reaches `fraction` of the final reduction (None: no reduction)."""
+    c = np.asarray(curve, float)
+    if len(c) < 2 or not np.isfinite(c).all():
+        return None
+    final = c[0] - c[-1]
+    if final <= 0:
+        return None
+    return int(np.argmax(c[0] - c >= fraction * final - 1e-12))
+
+
+def mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
+    """Mean and sample standard deviation (ddof = 1; 0 for one value) of the values that exist."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+    if len(v) == 0:
+        return None, None
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+def _r(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None else round(x, nd)
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """`results[series][N]` from finished run summaries (series: variant, or variant:condition)."""
+    results: dict[str, dict[str, dict]] = {}
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in runs:
+        if r["status"] == "finished":
+            groups.setdefault((r["series"], r["n_modules"]), []).append(r)
+    for (series, n), rs in sorted(groups.items()):
+        curves = np.array([r["nmse_curve"] for r in rs], float)
+        mean_curve = curves.mean(0)
+        nmse_m, nmse_s = mean_std([r["final_nmse"] for r in rs])
+        tip_m, tip_s = mean_std([r["final_tip_error_mm"] for r in rs])
+        results.setdefault(series, {})[str(n)] = {
+            "final_nmse_mean": _r(nmse_m), "final_nmse_std": _r(nmse_s),
+            "final_tip_error_mm_mean": _r(tip_m, 2), "final_tip_error_mm_std": _r(tip_s, 2),
+            "final_backbone_error_mm_mean": _r(mean_std([r["final_backbone_error_mm"] for r in rs])[0], 2),
+            "final_iou_mean": _r(mean_std([r["final_iou_mean"] for r in rs])[0]),
+            "steps_to_90pct": steps_to_fraction(mean_curve, 0.9),  # on the mean curve, as plotted
+            "noise_floor_nmse_mean": _r(mean_std([r["noise_floor_nmse"] for r in rs])[0]),
+            "initial_mse_mean": _r(mean_std([r["initial_mse"] for r in rs])[0], 2),
+            "runs": len(rs),
+        }
+    return results
+
+
+def mean_curves(runs: list[dict]) -> dict[tuple[str, int], dict]:
+    """Per (series, N): step-wise mean and std of the normalized MSE over finished runs."""
+    groups: dict[tuple[str, int], list[list[float]]] = {}
+    for r in runs:
+        if r["status"] == "finished":
+            groups.setdefault((r["series"], r["n_modules"]), []).append(r["nmse_curve"])
+    out = {}
+    for key, curves in sorted(groups.items()):
+        c = np.array(curves, float)
+        out[key] = {"mean": c.mean(0), "std": c.std(0, ddof=1) if len(c) > 1 else np.zeros(c.shape[1]),
+                    "runs": len(c)}
+    return out

@@ -1,0 +1,465 @@
+"""Run one experiment (conf/exp/<name>.yaml) on the rig in use and write everything as it happens.
+
+For each module count N: the robot goes to each target posture (hidden voltages, nominal scene) and
+the target image is captured, twice for the noise floor. Then for each condition (nominal, dimmer
+light, payload, ...), posture, trial and controller variant: vent, start from `initial_volts`, run
+`steps` control steps. One run = one (variant, condition, N, posture, trial). Its steps go to disk as
+they are produced, then its summary, then MLflow (a child of the experiment's run). A run that ends
+on a module-count mismatch or an unusable target is recorded as failed and the experiment goes on;
+anything else (Ctrl-C, a rig fault) stops the experiment with the rig vented.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from src.config import deep_merge
+from src.control import ModuleCountError, TargetError, VisualController, build_controller, run_episode
+from src.control.loop import StepRecord
+from src.experiments import metrics as M
+from src.experiments import plots
+from src.experiments.outputs import ExperimentOutputs, safe_name
+from src.experiments.targets import CUSTOM, Target, capture_target, image_frame, posture_volts, user_voltages
+from src.rig import Frame, Rig, make_rig
+from src.rig.base import MUSCLES
+from src.tracking import Run, mlflow_run
+
+log = logging.getLogger("experiment")
+
+NOMINAL = "nominal"
+CONDITION_KEYS = {"scene", "physics", "instructions"}
+EXP_KEYS = {"name", "title", "module_counts", "postures", "trials", "variants", "conditions", "mask_drop"}
+
+
+class ExperimentError(RuntimeError):
+    """The experiment finished but some runs failed (their errors are in metrics.json)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    variant: str
+    condition: str
+    n_modules: int
+    posture: str
+    trial: int
+
+    @property
+    def series(self) -> str:
+        return self.variant if self.condition == NOMINAL else f"{self.variant}:{self.condition}"
+
+    @property
+    def run_id(self) -> str:
+        return safe_name(f"{self.series}_n{self.n_modules}_{self.posture}_t{self.trial}")
+
+    def fields(self) -> dict:
+        return {"run": self.run_id, "series": self.series, **dataclasses.asdict(self)}
+
+
+# --- configuration checks ------------------------------------------------------------------------
+def validate(cfg: dict) -> None:
+    """Fail early, naming the field, on anything a run would trip over later."""
+    exp = cfg["exp"]
+    where = f"exp {exp.get('name')!r}"
+    missing, unknown = EXP_KEYS - {"title"} - set(exp), set(exp) - EXP_KEYS
+    if missing or unknown:
+        raise ValueError(f"{where}: missing keys {sorted(missing)}, unknown keys {sorted(unknown)}")
+    counts = exp["module_counts"]
+    if not counts or any(isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 5 for n in counts):
+        raise ValueError(f"{where}: module_counts must be 1..5, got {counts!r}")
+    for p in exp["postures"]:
+        if p not in cfg["postures"]:
+            raise ValueError(f"{where}: posture {p!r} is not in postures ({sorted(cfg['postures'])})")
+    if not isinstance(exp["trials"], int) or exp["trials"] < 1:
+        raise ValueError(f"{where}: trials must be a positive integer, got {exp['trials']!r}")
+    if not exp["variants"]:
+        raise ValueError(f"{where}: no controller variants")
+    if not exp["conditions"]:
+        raise ValueError(f"{where}: no conditions (use nominal: {{}})")
+    for name, cond in exp["conditions"].items():
+        bad = set(cond or {}) - CONDITION_KEYS
+        if bad:
+            raise ValueError(f"{where}: condition {name!r} has unknown keys {sorted(bad)} "
+                             f"(expected {sorted(CONDITION_KEYS)})")
+    drop = exp["mask_drop"]
+    if drop is not None and (not isinstance(drop, dict) or drop.get("channel") not in MUSCLES):
+        raise ValueError(f"{where}: mask_drop must be null or {{channel: left|center|right}}, got {drop!r}")
+    for key, ok in (("steps", lambda v: isinstance(v, int) and v >= 1),
+                    ("max_skipped_steps", lambda v: isinstance(v, int) and v >= 1),
+                    ("initial_volts", lambda v: isinstance(v, int | float) and 0 <= v <= float(cfg["rig"]["v_max"])),
+                    ("perception", lambda v: v in (None, "learned", "oracle"))):
+        if not ok(cfg[key]):
+            raise ValueError(f"{key}: invalid value {cfg[key]!r}")
+    target = cfg["target"]
+    if target["image"] and target["voltages"]:
+        raise ValueError("target: give target.image or target.voltages, not both")
+
+
+# --- rigs ----------------------------------------------------------------------------------------
+def condition_rig_config(rig_cfg: dict, condition: dict) -> tuple[dict, dict | None]:
+    """(rig config under `condition`, feedback affine to apply in software or None)."""
+    changes = {k: condition[k] for k in ("scene", "physics") if condition.get(k)}
+    kind = rig_cfg["kind"]
+    if kind == "sim":
+        return deep_merge(rig_cfg, changes), None
+    if kind == "emulated":  # the emulated board drives a sim: the scene is the sim's
+        return {**rig_cfg, "sim": deep_merge(rig_cfg["sim"], changes)}, None
+    # the physical rig: the operator sets the scene up; only the image transform can be done here
+    return rig_cfg, (changes.get("scene") or {}).get("feedback_affine")
+
+
+class WarpedFeedback(Rig):
+    """The feedback-affine perturbation in software, for a camera that cannot do it (rig=hardware)."""
+
+    def __init__(self, inner: Rig, affine: dict) -> None:
+        super().__init__(inner.n_modules, inner.v_max)
+        self.inner, self.affine = inner, affine
+
+    def _send(self, volts: np.ndarray) -> None:
+        self.inner.apply(volts)
+
+    def settle(self) -> None:
+        self.inner.settle()
+
+    def capture(self) -> Frame:
+        import cv2
+
+        from src.rig.sim import feedback_affine_matrix
+
+        frame = self.inner.capture()
+        h, w = frame.image.shape[:2]
+        mat = feedback_affine_matrix(self.affine, w, h)
+        image = cv2.warpAffine(frame.image, mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        labels = None if frame.labels is None else cv2.warpAffine(
+            frame.labels, mat, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return dataclasses.replace(frame, image=image, labels=labels)
+
+    def reseed(self, seed: int | list[int]) -> None:
+        self.inner.reseed(seed)
+
+
+class RigPool:
+    """One robot on the frame at a time: the rig for (N, condition), reopened when that changes.
+
+    On the physical rig the operator is asked to mount the robot and set up each condition.
+    """
+
+    def __init__(self, rig_cfg: dict, conditions: dict, factory: Callable[[dict, int], Rig]) -> None:
+        self.rig_cfg, self.conditions, self.factory = rig_cfg, conditions, factory
+        self.physical = rig_cfg["kind"] == "hardware"
+        self.key: tuple | None = None
+        self.condition: str | None = None
+        self.rig: Rig | None = None
+        self.view: Rig | None = None
+
+    def get(self, n: int, condition: str) -> Rig:
+        cfg, affine = condition_rig_config(self.rig_cfg, self.conditions[condition] or {})
+        key = (n, None if self.physical else condition)
+        if key != self.key:
+            self.close()
+            if self.physical:
+                input(f"Mount the {n}-module robot on the frame, then press Enter ")
+            self.rig = self.factory(cfg, n).__enter__()
+            self.key = key
+        if self.physical and condition != self.condition:
+            text = (self.conditions[condition] or {}).get("instructions") if condition != NOMINAL else \
+                "Restore the nominal set-up (normal light, nothing added to the scene or the robot)."
+            if text:
+                input(f"[{condition}] {text} Press Enter when ready ")
+        self.condition = condition
+        self.view = WarpedFeedback(self.rig, affine) if affine else self.rig
+        return self.view
+
+    def close(self) -> None:
+        rig, self.rig, self.key = self.rig, None, None
+        if rig is not None:
+            rig.__exit__(None, None, None)  # vents and closes
+
+
+# --- one run -------------------------------------------------------------------------------------
+def _num(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def _fmt(a: np.ndarray | None) -> str:
+    return "" if a is None else ";".join(f"{v:.3f}" for v in np.asarray(a, float).reshape(-1))
+
+
+class RunRecorder:
+    """Turns each step of a run into a metrics row and writes it at once."""
+
+    def __init__(self, spec: RunSpec, target: Target, outputs: ExperimentOutputs) -> None:
+        self.spec, self.target, self.outputs = spec, target, outputs
+        self.steps_csv = outputs.run_steps(spec.run_id)
+        self.rows: list[dict] = []
+        self.first_mse: float | None = None
+        self.last_frame: Frame | None = None
+
+    def __call__(self, rec: StepRecord) -> None:
+        t, f, res = self.target.frame, rec.frame, rec.result
+        mse = M.image_mse(t.image, f.image)
+        if rec.step == 0:
+            self.first_mse = mse
+            self.outputs.write_overlay(self.spec.run_id, "first", t, f)
+        backbone = tip = None
+        if t.backbone_mm is not None and f.backbone_mm is not None:
+            backbone, tip = M.shape_errors_mm(t.backbone_mm, f.backbone_mm)
+        ious = M.module_ious(t.labels, f.labels, self.spec.n_modules) if (
+            t.labels is not None and f.labels is not None) else None
+        timing = res.timing_ms if res is not None else {}
+        row = {
+            **self.spec.fields(), "step": rec.step, "skipped": int(bool(res and res.skipped)),
+            "n_detected": res.n_detected if res is not None else "",
+            "mse": _num(mse, 3), "nmse": _num(mse / self.first_mse if self.first_mse else math.nan, 5),
+            "noise_floor_mse": _num(self.target.noise_mse, 3), "backbone_error_mm": _num(backbone, 2),
+            "tip_error_mm": _num(tip, 2), "iou_mean": _num(float(np.mean(ious)) if ious else None),
+            "iou_modules": _fmt(ious),
+            "channels_found": "" if res is None or res.found is None else int(res.found.sum()),
+            "channels_filled": "" if res is None or res.filled is None else int(res.filled.sum()),
+            "volts": _fmt(rec.volts), "v_hat": _fmt(res.v_hat if res is not None else None),
+            **{k: timing.get(k, "") for k in ("perception_ms", "reconstruct_ms", "predict_ms", "compute_ms")},
+            "rig_ms": rec.rig_ms,
+        }
+        self.steps_csv.append(row)
+        self.outputs.steps.append(row)
+        self.rows.append(row)
+        self.last_frame = f
+
+    def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0) -> dict:
+        rows = self.rows
+        last = rows[-1] if rows else {}
+        compute = [r["compute_ms"] for r in rows[1:] if r["compute_ms"] != "" and not r["skipped"]]
+        noise = self.target.noise_mse
+        return {
+            **self.spec.fields(), "status": status, "error": error, "steps_done": max(len(rows) - 1, 0),
+            "skipped_steps": sum(r["skipped"] for r in rows),
+            "initial_mse": _num(self.first_mse, 3), "final_mse": last.get("mse"), "final_nmse": last.get("nmse"),
+            "final_tip_error_mm": last.get("tip_error_mm"), "final_backbone_error_mm": last.get("backbone_error_mm"),
+            "final_iou_mean": last.get("iou_mean"), "noise_floor_mse": _num(noise, 3),
+            "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
+            "nmse_curve": [r["nmse"] for r in rows], "final_volts": last.get("volts", ""),
+            "target_volts": _fmt(self.target.volts), "probe_captures": probe_captures,
+            "compute_ms_mean": _num(float(np.mean(compute)) if compute else None, 1), "wall_s": round(wall_s, 2),
+        }
+
+
+def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig: Rig, cfg: dict,
+                outputs: ExperimentOutputs, seed: list[int]) -> tuple[dict, list[dict]]:
+    """One run; returns its summary and step rows. Failures of the run itself are recorded, not raised."""
+    recorder = RunRecorder(spec, target, outputs)
+    t0 = time.perf_counter()
+    rig.vent()
+    rig.reseed(seed)
+    status, error, probes = "finished", "", 0
+    try:
+        controller.set_target(target.frame, spec.n_modules)
+        episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
+                              max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
+        probes = episode.probe_captures
+    except (ModuleCountError, TargetError) as e:
+        status, error = "failed", str(e)
+        log.error("run %s failed: %s", spec.run_id, e)
+    except BaseException as e:  # Ctrl-C, SIGTERM, a rig fault: keep a record, then stop the experiment
+        summary = recorder.summary("interrupted", f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
+        outputs.write_run_summary(spec.run_id, summary)
+        raise
+    finally:
+        rig.vent()
+    if recorder.last_frame is not None:
+        outputs.write_overlay(spec.run_id, "final", target.frame, recorder.last_frame)
+    summary = recorder.summary(status, error, probes, time.perf_counter() - t0)
+    outputs.write_run_summary(spec.run_id, summary)
+    return summary, recorder.rows
+
+
+# --- the experiment ------------------------------------------------------------------------------
+class NoTracking:
+    """Stands in for an MLflow run when tracking=false."""
+
+    run_id = None
+
+    def log_params(self, params: dict) -> None: ...
+
+    def log_metrics(self, metrics: dict, step: int | None = None) -> None: ...
+
+    def log_history(self, records: list[dict]) -> None: ...
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None: ...
+
+    def set_tags(self, tags: dict) -> None: ...
+
+
+def _tracking(enabled: bool, *args, **kwargs) -> contextlib.AbstractContextManager[Run | NoTracking]:
+    return mlflow_run(*args, **kwargs) if enabled else contextlib.nullcontext(NoTracking())
+
+
+def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[tuple[int, str, np.ndarray | None,
+                                                                                  Frame | None]]:
+    """(N, posture, hidden volts or None, target frame or None) for every target of the experiment."""
+    exp, target, v_max = cfg["exp"], cfg["target"], float(cfg["rig"]["v_max"])
+    if target["voltages"]:
+        volts = user_voltages(target["voltages"], v_max)
+        return [(len(volts), CUSTOM, volts, None)]
+    if target["image"]:
+        frame = image_frame(target["image"], target.get("labels"))
+        first = next(iter(controllers.values()))
+        n = first.perception.observe(frame).n_modules
+        if not 1 <= n <= 5:
+            raise TargetError(f"target.image {target['image']}: {n} modules detected (expected 1..5)")
+        log.info("target.image %s: %d modules", target["image"], n)
+        return [(n, CUSTOM, None, frame)]
+    return [(n, p, posture_volts(cfg["postures"], p, n, v_max), None)
+            for n in exp["module_counts"] for p in exp["postures"]]
+
+
+def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: dict, rows: list[dict],
+               outputs: ExperimentOutputs, cfg: dict) -> None:
+    spec_tags = {k: summary[k] for k in ("variant", "condition", "n_modules", "posture", "trial", "series")}
+    tags = {"exp": exp_name, "N": summary["n_modules"], "status": summary["status"], **spec_tags}
+    name = f"{summary['series']} N={summary['n_modules']} {summary['posture']} t{summary['trial']}"
+    with _tracking(enabled, f"experiments/{exp_name}", name, tags=tags, parent=parent) as run:
+        run.log_params({**spec_tags, "steps": cfg["steps"], "rig": cfg["rig"]["kind"],
+                        "controller": cfg["exp"]["variants"][summary["variant"]],
+                        "condition_config": cfg["exp"]["conditions"][summary["condition"]] or {}})
+        keys = ("mse", "nmse", "backbone_error_mm", "tip_error_mm", "iou_mean", "skipped", "compute_ms")
+        run.log_history([{"step": r["step"], **{k: r[k] for k in keys if isinstance(r[k], int | float)}}
+                         for r in rows])
+        finals = {k: summary[k] for k in ("final_nmse", "final_tip_error_mm", "final_backbone_error_mm",
+                                          "final_iou_mean", "noise_floor_nmse", "initial_mse")}
+        run.log_metrics({k: v for k, v in finals.items() if v is not None}, step=summary["steps_done"])
+        run_dir = outputs.run_dir(summary["run"])
+        for name in ("overlay_first.png", "overlay_final.png", "steps.csv", "summary.json"):
+            if (run_dir / name).exists():
+                run.log_artifact(run_dir / name)
+
+
+def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: float) -> dict:
+    exp = cfg["exp"]
+    noise = {f"n{s['n_modules']}_{s['posture']}": s["noise_floor_mse"] for s in summaries
+             if s["noise_floor_mse"] is not None}
+    compute: dict[str, list[float]] = {}
+    for s in summaries:
+        if s["compute_ms_mean"] is not None:
+            compute.setdefault(str(s["n_modules"]), []).append(s["compute_ms_mean"])
+    return {
+        "experiment": exp["name"], "title": exp.get("title", exp["name"]), "rig": cfg["rig"]["kind"],
+        "steps": cfg["steps"], "perception": cfg["perception"] or {k: v.get("perception") for k, v in
+                                                                    exp["variants"].items()},
+        "variants": list(exp["variants"]), "conditions": list(exp["conditions"]),
+        "module_counts": sorted({s["n_modules"] for s in summaries}) or exp["module_counts"],
+        "postures": list(dict.fromkeys(s["posture"] for s in summaries)) or exp["postures"],
+        "mask_drop": exp["mask_drop"], "results": M.aggregate(summaries),
+        "noise_floor_mse": noise,
+        "runs_planned": planned, "runs_finished": sum(s["status"] == "finished" for s in summaries),
+        "failed_runs": [{"run": s["run"], "error": s["error"]} for s in summaries if s["status"] != "finished"],
+        "probe_captures": {s["series"]: s["probe_captures"] for s in summaries if s["probe_captures"]},
+        "compute_ms_mean_by_n": {n: round(float(np.mean(v)), 1) for n, v in sorted(compute.items())},
+        "wall_s": round(wall_s, 1),
+    }
+
+
+def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_rig,
+                   raise_on_failure: bool = False) -> dict:
+    """Run `cfg` (the composed conf/config.yaml as a dict); returns what metrics.json holds."""
+    validate(cfg)
+    exp, t_start = cfg["exp"], time.perf_counter()
+    out = Path(cfg["out_dir"]) if cfg.get("out_dir") else Path("reports/experiments") / exp["name"]
+    outputs = ExperimentOutputs(out)
+    outputs.reset()
+    outputs.write_config(cfg)
+    v_max = float(cfg["rig"]["v_max"])
+    drop = MUSCLES.index(exp["mask_drop"]["channel"]) if exp["mask_drop"] else None
+    cache: dict = {}
+    controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
+                                          perception=cfg["perception"], drop_channel=drop, cache=cache)
+                   for name, variant in exp["variants"].items()}
+    targets = plan_targets(cfg, controllers)
+    conditions = list(exp["conditions"])
+    trials = int(exp["trials"])
+    planned = len(targets) * len(conditions) * trials * len(controllers)
+    tracking = bool(cfg["tracking"])
+    summaries: list[dict] = []
+    log.info("experiment %s: %d runs (%d targets x %d conditions x %d trials x %d variants), %d steps each, "
+             "rig=%s -> %s", exp["name"], planned, len(targets), len(conditions), trials, len(controllers),
+             cfg["steps"], cfg["rig"]["kind"], out)
+    parent_tags = {"exp": exp["name"], "rig": cfg["rig"]["kind"], "level": "experiment"}
+    with _tracking(tracking, f"experiments/{exp['name']}", exp["name"], tags=parent_tags) as parent:
+        parent.log_params({"steps": cfg["steps"], "module_counts": exp["module_counts"], "postures": exp["postures"],
+                           "trials": trials, "conditions": exp["conditions"], "variants": exp["variants"],
+                           "mask_drop": exp["mask_drop"], "perception": cfg["perception"], "seed": cfg["seed"],
+                           "initial_volts": cfg["initial_volts"], "target": cfg["target"]})
+        pool = RigPool(cfg["rig"], exp["conditions"], rig_factory)
+        try:
+            for n in sorted({t[0] for t in targets}):
+                captured: list[tuple[int, Target]] = []
+                for p_index, (tn, posture, volts, frame) in enumerate(targets):
+                    if tn != n:
+                        continue
+                    if frame is None:
+                        target = capture_target(pool.get(n, NOMINAL), posture, volts, [cfg["seed"], n, p_index, 7])
+                    else:
+                        target = Target(posture, n, frame, None, None)
+                    outputs.write_target(n, posture, target.frame)
+                    captured.append((p_index, target))
+                for c_index, condition in enumerate(conditions):
+                    rig = pool.get(n, condition)
+                    for p_index, target in captured:
+                        for trial in range(trials):
+                            for variant, controller in controllers.items():
+                                spec = RunSpec(variant, condition, n, target.posture, trial)
+                                seed = [cfg["seed"], n, p_index, trial, 1 + c_index]
+                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed)
+                                summaries.append(summary)
+                                log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
+                                         planned, spec.run_id, rows[0]["nmse"] if rows else "-",
+                                         summary["final_nmse"], summary["final_tip_error_mm"], summary["status"],
+                                         summary["wall_s"])
+                                metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start)
+                                outputs.write_metrics(metrics)
+                                outputs.write_curves(M.mean_curves(summaries))
+                                _track_run(parent, tracking, exp["name"], summary, rows, outputs, cfg)
+        finally:
+            pool.close()
+        metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start)
+        outputs.write_metrics(metrics)
+        curves = M.mean_curves(summaries)
+        outputs.write_curves(curves)
+        figure = None
+        if curves:
+            figure = plots.plot_curves(out / "figures" / "nmse.png",
+                                       {f"{s} N={n}": c for (s, n), c in curves.items()},
+                                       f"{exp.get('title', exp['name'])} (rig={cfg['rig']['kind']})")
+        _track_experiment(parent, metrics, curves, out, figure)
+    failed = metrics["failed_runs"]
+    log.info("experiment %s: %d/%d runs finished in %.0f s -> %s", exp["name"], metrics["runs_finished"], planned,
+             metrics["wall_s"], out / "metrics.json")
+    if failed:
+        log.error("%d runs failed: %s", len(failed), "; ".join(f"{f['run']}: {f['error']}" for f in failed))
+        if raise_on_failure:
+            raise ExperimentError(f"{len(failed)} of {planned} runs failed (see {out / 'metrics.json'}); "
+                                  f"first: {failed[0]['run']}: {failed[0]['error']}")
+    return metrics
+
+
+def _track_experiment(parent: Run | NoTracking, metrics: dict, curves: dict, out: Path, figure: Path | None) -> None:
+    finals = {}
+    for series, by_n in metrics["results"].items():
+        for n, r in by_n.items():
+            for key in ("final_nmse_mean", "final_nmse_std", "final_tip_error_mm_mean", "steps_to_90pct"):
+                if r[key] is not None:
+                    finals[f"{series}/N{n}/{key}"] = r[key]
+    parent.log_metrics(finals, step=metrics["steps"])
+    parent.log_history([{"step": t, f"{s}/N{n}/nmse_mean": float(m)} for (s, n), c in curves.items()
+                        for t, m in enumerate(c["mean"])])
+    parent.set_tags({"runs_finished": metrics["runs_finished"], "runs_failed": len(metrics["failed_runs"])})
+    for path in (out / "metrics.json", out / "steps.csv", figure):
+        if path is not None and path.exists():
+            parent.log_artifact(path)

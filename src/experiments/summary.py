@@ -1,0 +1,364 @@
+"""reports/summary.md: every experiment beside the paper's figures (SPEC §5), met or not, with plots.
+
+Reads what the evaluate stages wrote (reports/experiments/<exp>/metrics.json and runs/*/summary.json)
+and, when present, the capture summary and training reports for the timing rows. Each verdict states
+its criterion; "not run" and "no finished runs" are said as such.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from src.data.atomic import read_png, write_text
+from src.experiments import metrics as M
+from src.experiments import plots
+
+PAPER = "paper"  # the variant the paper's figures describe
+NOAUG = "paper_noaug"
+TOL = 0.1  # absolute normalized-MSE tolerance used by "comparable" and "≈"
+
+
+# --- loading -------------------------------------------------------------------------------------
+def load_experiment(root: Path, name: str) -> dict | None:
+    """metrics.json and the run summaries of one experiment, or None when it has not been run."""
+    path = root / name / "metrics.json"
+    if not path.is_file():
+        return None
+    runs = [json.loads(p.read_text()) for p in sorted((root / name / "runs").glob("*/summary.json"))]
+    return {"name": name, "dir": root / name, "metrics": json.loads(path.read_text()), "runs": runs}
+
+
+def result(exp: dict | None, series: str, n: int) -> dict | None:
+    if exp is None:
+        return None
+    return exp["metrics"]["results"].get(series, {}).get(str(n))
+
+
+def fmt(x: float | None, nd: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def pm(r: dict | None, key: str = "final_nmse", nd: int = 2) -> str:
+    if r is None or r.get(f"{key}_mean") is None:
+        return "–"
+    return f"{r[f'{key}_mean']:.{nd}f} ± {r[f'{key}_std']:.{nd}f}"
+
+
+def verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("**met**" if ok else "**not met**")
+
+
+# --- figures -------------------------------------------------------------------------------------
+def curves_for(exp: dict, keep) -> dict[str, dict]:
+    """Mean ± std curves of the finished runs whose (series, N) `keep` accepts, labelled."""
+    out = {}
+    for (series, n), c in M.mean_curves(exp["runs"]).items():
+        label = keep(series, n)
+        if label:
+            out[label] = c
+    return out
+
+
+def _crop_box(images: list[np.ndarray], pad: int = 12) -> tuple[int, int, int, int]:
+    """The box around every non-white pixel of `images` (they share one size)."""
+    ink = np.zeros(images[0].shape[:2], bool)
+    for img in images:
+        ink |= img.min(-1) < 250
+    ys, xs = np.nonzero(ink)
+    if len(ys) == 0:
+        return 0, 0, images[0].shape[0], images[0].shape[1]
+    h, w = ink.shape
+    return max(ys.min() - pad, 0), max(xs.min() - pad, 0), min(ys.max() + pad, h), min(xs.max() + pad, w)
+
+
+def overlay_figure(path: Path, exp: dict, rows: list[tuple[str, object]], which: str = "final") -> Path | None:
+    """A grid of overlays: one row per (label, predicate on a run summary), one column per posture."""
+    present = {r["posture"] for r in exp["runs"]}
+    postures = [p for p in exp["metrics"].get("postures", []) if p in present] or sorted(present)
+    cells, labels = [], []
+    for label, pred in rows:
+        row = []
+        for posture in postures:
+            run = next((r for r in exp["runs"] if pred(r) and r["posture"] == posture), None)
+            png = exp["dir"] / "runs" / run["run"] / f"overlay_{which}.png" if run else None
+            row.append(read_png(png) if png is not None and png.is_file() else None)
+        if any(img is not None for img in row):
+            present = [img for img in row if img is not None]
+            y0, x0, y1, x1 = _crop_box(present)
+            cells.append([None if img is None else img[y0:y1, x0:x1] for img in row])
+            labels.append(label)
+    if not cells:
+        return None
+    return plots.overlay_grid(path, cells, labels, postures, f"{exp['metrics']['title']}: {which} step "
+                                                            f"(target red, actual blue)")
+
+
+def figure_link(path: Path | None, md_dir: Path, alt: str) -> str:
+    if path is None:
+        return f"*({alt}: no finished runs)*"
+    return f"![{alt}]({path.relative_to(md_dir).as_posix() if path.is_relative_to(md_dir) else path})"
+
+
+# --- the document --------------------------------------------------------------------------------
+def per_n_table(exp: dict, series: list[str]) -> list[str]:
+    ns = sorted({int(n) for s in series for n in exp["metrics"]["results"].get(s, {})})
+    lines = ["| series | N | runs | final NMSE (mean ± std) | steps to 90 % | noise floor (NMSE) | tip error mm | "
+             "backbone error mm | silhouette IoU |", "|---|---|---|---|---|---|---|---|---|"]
+    for s in series:
+        for n in ns:
+            r = result(exp, s, n)
+            if r is None:
+                continue
+            to90 = "–" if r["steps_to_90pct"] is None else r["steps_to_90pct"]
+            lines.append(f"| {s} | {n} | {r['runs']} | {pm(r)} | {to90} | "
+                         f"{fmt(r['noise_floor_nmse_mean'], 3)} | {pm(r, 'final_tip_error_mm', 1)} | "
+                         f"{fmt(r['final_backbone_error_mm_mean'], 1)} | {fmt(r['final_iou_mean'], 3)} |")
+    return lines
+
+
+def _grows(values: dict[int, float]) -> bool | None:
+    """Whether values rise with N (least-squares slope > 0)."""
+    if len(values) < 2:
+        return None
+    ns = np.array(sorted(values), float)
+    return bool(np.polyfit(ns, [values[int(n)] for n in ns], 1)[0] > 0)
+
+
+def finals_by_n(exp: dict | None, series: str) -> dict[int, float]:
+    if exp is None:
+        return {}
+    return {int(n): r["final_nmse_mean"] for n, r in exp["metrics"]["results"].get(series, {}).items()
+            if r["final_nmse_mean"] is not None}
+
+
+def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
+    """(largest N, its results) of a series: the paper's 5-module figures, or the largest N run."""
+    if exp is None or not exp["metrics"]["results"].get(series):
+        return None, None
+    n = max(int(k) for k in exp["metrics"]["results"][series])
+    return n, result(exp, series, n)
+
+
+def _n_note(n: int | None) -> str:
+    return "" if n in (None, 5) else f" (N={n}: no 5-module runs)"
+
+
+def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
+    """SPEC §5, row by row: the paper's figure, ours, the criterion and whether it is met."""
+    st, rep, abl, pert, pay, ml = (exps.get(k) for k in ("structural", "repeatability", "ablation", "perturbation",
+                                                         "payload", "mask_loss"))
+    rows = ["| what | paper | ours (this rig) | criterion | verdict |", "|---|---|---|---|---|"]
+    # 5-module final error
+    n5, r5 = top(st, PAPER)
+    ok = None if r5 is None else r5["final_nmse_mean"] <= 0.4 + TOL
+    rows.append(f"| 5-module final error | NMSE ≈ 0.4 | {pm(r5)} over {r5['runs'] if r5 else 0} postures"
+                f"{_n_note(n5)} | mean ≤ 0.5 | {verdict(ok)} |")
+    # repeatability
+    nr, rr = top(rep, PAPER)
+    ok = None if rr is None else (rr["final_nmse_mean"] <= 0.33 + TOL and rr["final_nmse_std"] <= 0.05)
+    rows.append(f"| 5-module twisted, 5 trials | 0.33 ± 0.01 | {pm(rr, nd=3)} over {rr['runs'] if rr else 0} runs"
+                f"{_n_note(nr)} | mean ≤ 0.43 and std ≤ 0.05 | {verdict(ok)} |")
+    # convergence
+    steps = {int(n): r["steps_to_90pct"] for n, r in (st["metrics"]["results"].get(PAPER, {}) if st else {}).items()}
+    known = [s for s in steps.values() if s is not None]
+    ok = None if not steps else (len(known) == len(steps) and max(known) <= 5)
+    listed = ", ".join(f"N={n}: {'no reduction' if s is None else s}" for n, s in sorted(steps.items())) or "–"
+    rows.append(f"| convergence | ≈ 4 steps (20 s at 0.2 Hz) | steps to 90 % of the final reduction: {listed} | "
+                f"≤ 5 steps for every N | {verdict(ok)} |")
+    # ablation
+    aug, noaug = finals_by_n(abl, PAPER), finals_by_n(abl, NOAUG)
+    grows, common = _grows(noaug), sorted(set(aug) & set(noaug))
+    helps = None if not common else float(np.mean([noaug[n] - aug[n] for n in common if n >= 2] or [0.0])) > 0
+    ok = None if grows is None or helps is None else (grows and helps)
+    ours = ", ".join(f"N={n}: {fmt(aug[n])} vs {fmt(noaug[n])}" for n in common) or "–"
+    rows.append(f"| augmentation ablation | without augmentation the error grows with N | with vs without: {ours} | "
+                f"no-aug error rises with N (slope > 0) and exceeds aug on average for N ≥ 2 | {verdict(ok)} |")
+    # perturbations
+    n_p, nominal = top(pert, PAPER)
+    for cond in ("lighting", "obstacle", "affine"):
+        rc = result(pert, f"{PAPER}:{cond}", n_p) if n_p else None
+        ok = None if rc is None or nominal is None else rc["final_nmse_mean"] <= nominal["final_nmse_mean"] + TOL
+        rows.append(f"| perturbation: {cond} (5 modules) | converges to a level comparable to normal | "
+                    f"{pm(rc)} vs nominal {pm(nominal)}{_n_note(n_p)} | within +{TOL} of nominal | {verdict(ok)} |")
+    # payload
+    n_w, p0 = top(pay, PAPER)
+    p1 = result(pay, f"{PAPER}:payload", n_w) if n_w else None
+    ok = None if p0 is None or p1 is None else (abs(p1["final_nmse_mean"] - p0["final_nmse_mean"]) <= TOL
+                                                and p1["final_nmse_std"] > p0["final_nmse_std"])
+    rows.append(f"| payload 500 g | mean final error comparable, larger spread across postures | "
+                f"{pm(p1)} vs {pm(p0)} without{_n_note(n_w)} | means within {TOL}, std larger | {verdict(ok)} |")
+    # mask loss
+    without, with_ = finals_by_n(ml, "without_reconstruction"), finals_by_n(ml, "with_reconstruction")
+    common = sorted(set(without) & set(with_))
+    ok = None
+    if common:
+        still = float(np.mean([without[n] for n in common]))
+        better = float(np.mean([without[n] - with_[n] for n in common]))
+        ok = still >= 0.8 and better > 0
+    ours = ", ".join(f"N={n}: {fmt(without[n])} → {fmt(with_[n])}" for n in common) or "–"
+    rows.append(f"| mask loss | without reconstruction the robot hardly moves; with it the error decreases | "
+                f"final NMSE without → with: {ours} | without ≥ 0.8 on average, with below without | "
+                f"{verdict(ok)} |")
+    # timings
+    cap = timings.get("capture")
+    ours = f"grid {cap['grid_s'] / 60:.1f} min, poses {cap['poses_s'] / 60:.1f} min (sim)" if cap else "–"
+    rows.append(f"| data capture | grid ≈ 25 min, poses ≈ 5 min (physical rig) | {ours} | "
+                f"reported, not compared (the sim does not settle in real time) | – |")
+    train = timings.get("training") or {}
+    rows.append(f"| training | controller ≈ 4 h, reconstructor ≈ 2 h (RTX 3070) | "
+                f"{', '.join(f'{k} {v / 60:.1f} min' for k, v in train.items()) or '–'} | "
+                f"reported, not compared (other hardware, other sizes) | – |")
+    return rows
+
+
+def load_timings(capture_summary: Path | None, learning_dir: Path | None) -> dict:
+    out: dict = {}
+    if capture_summary is not None and capture_summary.is_file():
+        s = json.loads(capture_summary.read_text())
+        if "grid_s" in s and "poses_s" in s:
+            out["capture"] = {"grid_s": float(s["grid_s"]), "poses_s": float(s["poses_s"])}
+    if learning_dir is not None and learning_dir.is_dir():
+        for p in sorted(learning_dir.glob("*.json")):
+            data = json.loads(p.read_text())
+            if isinstance(data, dict) and isinstance(data.get("train_s"), int | float):
+                out.setdefault("training", {})[p.stem] = float(data["train_s"])
+    return out
+
+
+def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: Path | None = None,
+                  learning_dir: Path | None = None) -> str:
+    names = ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline")
+    exps = {n: load_experiment(exp_root, n) for n in names}
+    md_dir = out_md.parent
+    ran = [e for e in exps.values() if e is not None]
+    lines = ["# Experiments: results against the paper", ""]
+    if not ran:
+        lines += [f"No experiment results under `{exp_root}` (run `dvc repro` or `python -m src.run_experiment`)."]
+        write_text(out_md, "\n".join(lines) + "\n")
+        return "\n".join(lines)
+    m0 = ran[0]["metrics"]
+    perception = sorted({json.dumps(e["metrics"]["perception"]) for e in ran})
+    lines += [f"Rig: **{m0['rig']}**; {m0['steps']} control steps per run; perception: "
+              f"{', '.join(perception)}. Normalized MSE = MSE(target, current) / MSE at step 0 (RGB, 0–255); "
+              "mean ± std (sample) over target postures (or trials). \"Steps to 90 %\": first step of the mean "
+              "curve reaching 90 % of its final reduction. The noise floor is MSE between two captures of the "
+              "target pose, divided by the run's initial MSE: no controller can go below it. Tip/backbone "
+              "errors (mm) and silhouette IoU are sim ground truth the paper could not measure.", "",
+              "## Against the paper (SPEC §5)", "", *paper_rows(exps, load_timings(capture_summary, learning_dir)),
+              ""]
+    figures.mkdir(parents=True, exist_ok=True)
+
+    def section(title: str, exp: dict | None, body) -> None:
+        lines.extend([f"## {title}", ""])
+        if exp is None:
+            lines.extend(["*Not run.*", ""])
+            return
+        m = exp["metrics"]
+        lines.append(f"`reports/experiments/{exp['name']}/`: {m['runs_finished']}/{m['runs_planned']} runs finished, "
+                     f"{m['wall_s']:.0f} s.")
+        if m["failed_runs"]:
+            lines.append(f"**{len(m['failed_runs'])} runs failed:** " +
+                         "; ".join(f"`{f['run']}`: {f['error']}" for f in m["failed_runs"][:8]))
+        lines.append("")
+        body(exp)
+        lines.append("")
+
+    def structural(exp: dict) -> None:
+        curves = curves_for(exp, lambda s, n: f"N={n}" if s == PAPER else None)
+        fig = plots.plot_curves(figures / "structural_nmse.png", curves, "Structural: normalized MSE per N "
+                                "(mean ± std over postures)", reference=0.4, reference_label="paper, N=5 final") \
+            if curves else None
+        grid = overlay_figure(figures / "structural_overlays.png", exp,
+                              [(f"N={n}", lambda r, n=n: r["series"] == PAPER and r["n_modules"] == n)
+                               for n in range(1, 6)])
+        lines.extend([figure_link(fig, md_dir, "structural curves"), "", *per_n_table(exp, [PAPER]), "",
+                      figure_link(grid, md_dir, "structural overlays")])
+
+    def repeatability(exp: dict) -> None:
+        curves = curves_for(exp, lambda s, n: f"{s} N={n}")
+        fig = plots.plot_curves(figures / "repeatability_nmse.png", curves, "Repeatability (mean ± std over trials)",
+                                reference=0.33, reference_label="paper 0.33") if curves else None
+        finals = [r["final_nmse"] for r in exp["runs"] if r["status"] == "finished"]
+        lines.extend([figure_link(fig, md_dir, "repeatability curves"), "",
+                      f"Final normalized MSE per trial: {', '.join(fmt(v, 3) for v in finals) or '–'}.", "",
+                      *per_n_table(exp, [PAPER])])
+
+    def ablation(exp: dict) -> None:
+        groups = {label: {int(n): (r["final_nmse_mean"], r["final_nmse_std"])
+                          for n, r in exp["metrics"]["results"].get(s, {}).items() if r["final_nmse_mean"] is not None}
+                  for s, label in ((PAPER, "with augmentation"), (NOAUG, "without augmentation"))}
+        fig = plots.plot_bars(figures / "ablation_final.png", groups, "Final error with and without augmentation") \
+            if any(groups.values()) else None
+        lines.extend([figure_link(fig, md_dir, "ablation bars"), "", *per_n_table(exp, [PAPER, NOAUG])])
+
+    def perturbation(exp: dict) -> None:
+        conds = exp["metrics"]["conditions"]
+        curves = curves_for(exp, lambda s, n: s.split(":", 1)[1] if ":" in s else "nominal")
+        fig = plots.plot_curves(figures / "perturbation_nmse.png", curves, "Perturbations, 5 modules") \
+            if curves else None
+        grid = overlay_figure(figures / "perturbation_overlays.png", exp,
+                              [(c, lambda r, c=c: r["condition"] == c) for c in conds])
+        series = [PAPER if c == "nominal" else f"{PAPER}:{c}" for c in conds]
+        lines.extend([figure_link(fig, md_dir, "perturbation curves"), "", *per_n_table(exp, series), "",
+                      "Targets are captured in the nominal scene. Under `affine` the controller sees the transformed "
+                      "feedback image while the target is not transformed, so image MSE and IoU cannot reach the "
+                      "nominal level even at the target shape; the tip and backbone errors (world mm) are the "
+                      "measure of the shape there.", "", figure_link(grid, md_dir, "perturbation overlays")])
+
+    def payload(exp: dict) -> None:
+        curves = curves_for(exp, lambda s, n: "payload 0.5 kg" if s.endswith(":payload") else "no payload")
+        fig = plots.plot_curves(figures / "payload_nmse.png", curves, "Payload, 5 modules (mean ± std over postures)") \
+            if curves else None
+        grid = overlay_figure(figures / "payload_overlays.png", exp,
+                              [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
+        lines.extend([figure_link(fig, md_dir, "payload curves"), "",
+                      *per_n_table(exp, [PAPER, f"{PAPER}:payload"]), "",
+                      figure_link(grid, md_dir, "payload overlays")])
+
+    def mask_loss(exp: dict) -> None:
+        curves = curves_for(exp, lambda s, n: f"{s.replace('_', ' ')} N={n}")
+        fig = plots.plot_curves(figures / "mask_loss_nmse.png", curves,
+                                f"Mask loss ({exp['metrics']['mask_drop']['channel']} channel removed)") \
+            if curves else None
+        variants = exp["metrics"]["variants"]
+        ns = sorted({r["n_modules"] for r in exp["runs"]})
+        grid = overlay_figure(figures / "mask_loss_overlays.png", exp,
+                              [(f"{v.split('_')[0]} N={n}",
+                                lambda r, v=v, n=n: r["variant"] == v and r["n_modules"] == n)
+                               for n in ns for v in variants])
+        lines.extend([figure_link(fig, md_dir, "mask-loss curves"), "", *per_n_table(exp, variants), "",
+                      figure_link(grid, md_dir, "mask-loss overlays")])
+
+    def baseline(exp: dict) -> None:
+        variants = exp["metrics"]["variants"]
+        groups = {v: {int(n): (r["final_nmse_mean"], r["final_nmse_std"])
+                      for n, r in exp["metrics"]["results"].get(v, {}).items() if r["final_nmse_mean"] is not None}
+                  for v in variants}
+        fig = plots.plot_bars(figures / "baseline_final.png", groups, "Final error: paper's controller vs IBVS") \
+            if any(groups.values()) else None
+        ns = sorted({r["n_modules"] for r in exp["runs"]})
+        shown = sorted({ns[0], ns[len(ns) // 2], ns[-1]}) if ns else []
+        curves = curves_for(exp, lambda s, n: f"{s} N={n}" if n in shown else None)
+        fig2 = plots.plot_curves(figures / "baseline_nmse.png", curves,
+                                 f"Paper's controller vs IBVS (N = {', '.join(map(str, shown))})") if curves else None
+        probes = exp["metrics"].get("probe_captures", {})
+        lines.extend([figure_link(fig, md_dir, "baseline bars"), "", figure_link(fig2, md_dir, "baseline curves"), "",
+                      "The IBVS baseline also spent 3N probe captures before its first step "
+                      f"({', '.join(f'{k}: {v} on the last run' for k, v in probes.items()) or 'none recorded'}); "
+                      "both controllers then had the same number of control steps.", "",
+                      *per_n_table(exp, variants)])
+
+    section("Structural reconfiguration (paper Fig. 5a–b)", exps["structural"], structural)
+    section("Repeatability (5 modules, twisted)", exps["repeatability"], repeatability)
+    section("Augmentation ablation (paper Fig. 5c)", exps["ablation"], ablation)
+    section("Visual perturbations (paper Fig. 6)", exps["perturbation"], perturbation)
+    section("Payload (paper Fig. 7)", exps["payload"], payload)
+    section("Mask loss (paper Fig. 8)", exps["mask_loss"], mask_loss)
+    section("Baseline: IBVS with a Broyden Jacobian (ours)", exps["baseline"], baseline)
+    text = "\n".join(lines).rstrip() + "\n"
+    write_text(out_md, text)
+    return text

@@ -1,0 +1,182 @@
+"""The whole-body control step and loop: gain, clipping, NaN handling, skipping, venting, the baseline."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from src.control import ModuleCountError, TargetError, WholeBodyController, build_controller, run_episode
+from src.control.ibvs import BroydenIBVS, mask_features
+from src.control.perception import FramePerception
+from src.experiments.metrics import image_mse
+from src.learning.models import Controller, MaskFiller
+from src.perception.extractor import PatchConfig
+from src.perception.pipeline import Observation
+from src.rig import labels as L
+from src.rig.sim import SimRig
+from tests.test_experiments_support import PATCH, write_constant_controller, write_reconstructor
+
+ORACLE = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH))
+
+
+class RecordingSim(SimRig):
+    """The sim, recording every command that reaches the actuators; optionally hiding the lowest module
+    from the labels (so the oracle sees one module fewer) on chosen captures."""
+
+    def __init__(self, cfg: dict, n: int, hide_at: set[int] = frozenset(), hide_from: int | None = None) -> None:
+        super().__init__(cfg, n)
+        self.sent: list[np.ndarray] = []
+        self.captures, self.hide_at, self.hide_from = 0, set(hide_at), hide_from
+
+    def _send(self, volts: np.ndarray) -> None:
+        self.sent.append(volts.copy())
+        super()._send(volts)
+
+    def capture(self):
+        frame = super().capture()
+        i, self.captures = self.captures, self.captures + 1
+        if i in self.hide_at or (self.hide_from is not None and i >= self.hide_from):
+            frame.labels[L.module_mask(frame.labels, self.n_modules - 1)] = 0
+        return frame
+
+
+@pytest.fixture(scope="module")
+def frames(clean_cfg):
+    """Target (rightward) and rest frames of a 1-module sim robot."""
+    with SimRig(clean_cfg, 1) as rig:
+        return rig.step([[0, 2, 4]]), rig.step([[0, 0, 0]])
+
+
+def constant(tmp_path: Path, v_hat, gain: float = 0.5, **kw) -> WholeBodyController:
+    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", v_hat, gain=gain))
+    return WholeBodyController(ORACLE, predictor, **kw)
+
+
+def test_update_applies_gain_toward_the_estimate(tmp_path, frames):
+    target, rest = frames
+    ctl = constant(tmp_path, [4.0, 2.0, 1.0])
+    ctl.set_target(target, n_modules=1)
+    out = ctl.step(rest, np.zeros((1, 3)))
+    np.testing.assert_allclose(out.v_hat, [[4.0, 2.0, 1.0]], atol=1e-5)
+    np.testing.assert_allclose(out.volts, [[2.0, 1.0, 0.5]], atol=1e-5)  # K = 0.5 from the checkpoint
+    np.testing.assert_allclose(ctl.step(rest, out.volts).volts, [[3.0, 1.5, 0.75]], atol=1e-5)
+    slow = constant(tmp_path, [4.0, 2.0, 1.0], gain=0.5)
+    slow.gain = 0.25
+    slow.set_target(target, 1)
+    np.testing.assert_allclose(slow.step(rest, np.zeros((1, 3))).volts, [[1.0, 0.5, 0.25]], atol=1e-5)
+    assert set(out.timing_ms) >= {"perception_ms", "reconstruct_ms", "predict_ms", "compute_ms"}
+
+
+def test_variant_gain_overrides_the_checkpoint(tmp_path, frames):
+    write_constant_controller(tmp_path / "controller_paper.pt", 4.0)
+    variant = {"kind": "learned", "checkpoint": "controller_paper.pt", "perception": "oracle", "reconstruct": False,
+               "gain": 0.25}
+    ctl = build_controller("paper", variant, models_dir=tmp_path, v_max=5.0)
+    ctl.set_target(frames[0], 1)
+    np.testing.assert_allclose(ctl.step(frames[1], np.zeros((1, 3))).volts, [[1.0, 1.0, 1.0]], atol=1e-5)
+    with pytest.raises(ValueError, match="unknown keys \\['gian'\\]"):
+        build_controller("paper", {**variant, "gian": 1}, models_dir=tmp_path, v_max=5.0)
+    with pytest.raises(ValueError, match="V_max"):
+        build_controller("paper", variant, models_dir=tmp_path, v_max=4.0)
+
+
+@pytest.mark.parametrize(("v_hat", "start", "expected"), [
+    (9.0, 4.0, 5.0),     # 4 + 0.5 (9 - 4) = 6.5, clipped to V_max
+    (-3.0, 1.0, 0.0),    # 1 + 0.5 (-3 - 1) = -1, clipped to 0
+    (float("nan"), 2.5, 2.5),  # a non-finite estimate holds the muscle where it is
+])
+def test_update_clips_and_holds_on_nan(tmp_path, frames, v_hat, start, expected):
+    ctl = constant(tmp_path, v_hat)
+    ctl.set_target(frames[0], 1)
+    out = ctl.step(frames[1], np.full((1, 3), start))
+    np.testing.assert_allclose(out.volts, np.full((1, 3), expected))
+
+
+def test_loop_never_commands_out_of_range(tmp_path, clean_cfg, frames):
+    ctl = constant(tmp_path, 9.0)
+    ctl.set_target(frames[0], 1)
+    with RecordingSim(clean_cfg, 1) as rig:
+        run_episode(rig, ctl, 4, initial_volts=0.0)
+    sent = np.array(rig.sent)
+    commands = [c[0, 0] for c in sent if c.any()]
+    np.testing.assert_allclose(commands, [4.5, 5.0, 5.0, 5.0])  # 0 + 0.5 (9 - 0), then 4.5 + 2.25 -> 5
+    assert sent.min() >= 0.0 and sent.max() <= 5.0
+    assert not sent[-1].any()  # closing the rig vented it
+
+
+def test_mask_drop_and_reconstruction(tmp_path, frames):
+    filler = MaskFiller.load(write_reconstructor(tmp_path / "r.pt"))
+    dropped = constant(tmp_path, 2.0, drop_channel=0)
+    filled = constant(tmp_path, 2.0, drop_channel=0, filler=filler)
+    for ctl in (dropped, filled):
+        ctl.set_target(frames[0], 1)
+    a, b = dropped.step(frames[1], np.zeros((1, 3))), filled.step(frames[1], np.zeros((1, 3)))
+    assert a.found.tolist() == [[False, True, True]] and not a.filled.any()
+    assert b.filled.tolist() == [[True, False, False]]
+
+
+def test_target_checks(tmp_path, frames):
+    ctl = constant(tmp_path, 2.0)
+    with pytest.raises(TargetError, match="1 modules detected, the robot has 3"):
+        ctl.set_target(frames[0], n_modules=3)
+    blank = type(frames[0])(image=frames[0].image, volts=frames[0].volts, labels=np.zeros_like(frames[0].labels))
+    with pytest.raises(TargetError, match="no modules detected"):
+        ctl.set_target(blank)
+
+
+def test_module_count_mismatch_skips_and_holds(tmp_path, clean_cfg, caplog):
+    ctl = constant(tmp_path, 4.0)
+    with RecordingSim(clean_cfg, 2) as rig:
+        ctl.set_target(rig.step([[0, 2, 4]] * 2), 2)
+        rig.sent.clear()
+        rig.captures = 0
+        rig.hide_at = {1, 2}  # the captures after steps 1 and 2 show one module: steps 2 and 3 are skipped
+        seen = []
+        with caplog.at_level(logging.WARNING, logger="src.control.loop"):
+            run_episode(rig, ctl, 5, max_skipped_steps=3, on_step=seen.append)
+    skipped = [r.step for r in seen if r.result is not None and r.result.skipped]
+    assert skipped == [2, 3]
+    assert sum("skipped" in m and "holding the voltages" in m for m in caplog.messages) == 2
+    volts = [r.volts[0, 0] for r in seen]
+    np.testing.assert_allclose(volts, [0.0, 2.0, 2.0, 2.0, 3.0, 3.5])  # held through the skipped steps
+
+
+def test_module_count_mismatch_ends_the_run_and_vents(tmp_path, clean_cfg):
+    ctl = constant(tmp_path, 4.0)
+    with RecordingSim(clean_cfg, 2) as rig:
+        ctl.set_target(rig.step([[0, 2, 4]] * 2), 2)
+        rig.captures, rig.hide_from = 0, 2
+        with pytest.raises(ModuleCountError, match="max_skipped_steps = 2"):
+            run_episode(rig, ctl, 10, max_skipped_steps=2)
+        assert not rig.sent[-1].any() and not rig.volts.any()  # vented at once, before the rig closes
+        assert max(float(v.max()) for v in rig.sent) <= 5.0
+
+
+def test_mask_features_are_image_centroids():
+    masks = np.zeros((1, 3, 10, 10), bool)
+    masks[0, 0, 2:4, 1:3] = True  # centroid (2, 3) in patch px, area 4
+    masks[0, 2, :, 9] = True
+    obs = Observation(np.zeros((1, 4)), np.array([[100.0, 50.0, 20.0]]), np.zeros((1, 10, 10, 3), np.uint8),
+                      masks, np.array([[True, False, True]]))
+    f = mask_features(obs)  # window: x0 100, y0 50, 20 px side -> 2 image px per patch px
+    np.testing.assert_allclose(f[0, 0], [100 + 2 * 2.0, 50 + 2 * 3.0, 2 * 2.0])
+    assert np.isnan(f[0, 1]).all()
+    np.testing.assert_allclose(f[0, 2, :2], [100 + 2 * 9.5, 50 + 2 * 5.0])
+
+
+def test_ibvs_baseline_reaches_a_one_module_target(clean_cfg):
+    ctl = BroydenIBVS(ORACLE, 5.0, gain=0.5, probe_v=2.0, damping=1.0, max_step_v=1.5, name="ibvs")
+    with RecordingSim(clean_cfg, 1) as rig:
+        target = rig.step([[0, 2, 4]])
+        ctl.set_target(target, 1)
+        seen = []
+        episode = run_episode(rig, ctl, 8, on_step=seen.append)
+    assert episode.probe_captures == 3
+    first, last = seen[0].frame, seen[-1].frame
+    nmse = image_mse(target.image, last.image) / image_mse(target.image, first.image)
+    tip0, tip = (np.linalg.norm(f.tip_mm - target.tip_mm) for f in (first, last))
+    assert nmse < 0.6 and tip < 0.7 * tip0, (nmse, tip0, tip)
+    assert max(float(v.max()) for v in rig.sent) <= 5.0

@@ -1,0 +1,100 @@
+"""Shared by the control, experiment and MLflow tests: tiny checkpoints of the real classes, configs.
+
+No test lives here; the fixtures are imported by tests/test_control*.py, test_experiments*.py and
+test_mlflow*.py. CI has no models/, so everything a test needs is built here, in a tmp folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from src.config import ROOT, load_params
+from src.experiments.config import compose_config
+from src.learning.models import Reconstructor, VoltagePredictor, save_checkpoint
+from src.rig.base import MUSCLES
+
+PATCH = {k: v for k, v in load_params("patches", ROOT / "params.yaml").items() if k != "profile"}
+ARCH = {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.0}  # the real network, small for speed
+
+
+def controller_meta(variant: str = "paper", gain: float = 0.5) -> dict:
+    return {"kind": "controller", "variant": variant, "arch": ARCH, "patch": PATCH, "v_max": 5.0, "gain": gain,
+            "predicts": "absolute", "channel_order": list(MUSCLES)}
+
+
+def write_constant_controller(path: Path, v_hat: list[float] | float, variant: str = "paper",
+                              gain: float = 0.5) -> Path:
+    """A real VoltagePredictor whose output is fixed: last layer weights 0, bias v_hat / V_max."""
+    torch.manual_seed(0)
+    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
+    with torch.no_grad():
+        model.head[-1].weight.zero_()
+        model.head[-1].bias.copy_(torch.as_tensor(v_hat, dtype=torch.float32).expand(3) / 5.0)
+    save_checkpoint(path, model, controller_meta(variant, gain))
+    return path
+
+
+def write_random_controller(path: Path, variant: str = "paper", seed: int = 0) -> Path:
+    torch.manual_seed(seed)
+    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
+    save_checkpoint(path, model, controller_meta(variant))
+    return path
+
+
+def write_reconstructor(path: Path, seed: int = 0) -> Path:
+    torch.manual_seed(seed)
+    meta = {"kind": "reconstructor", "arch": {"base": 4}, "patch": PATCH, "v_max": 5.0,
+            "channel_order": list(MUSCLES)}
+    save_checkpoint(path, Reconstructor(4), meta)
+    return path
+
+
+def write_untrained_segmenters(models: Path) -> None:
+    """The real segmenter architecture, untrained (it detects nothing): for the learned-perception path."""
+    from src.perception.segmenter import build_segmenter, save_segmenter
+
+    params = ROOT / "params.yaml"
+    module_cfg = {k: v for k, v in load_params("module_segmenter", params).items() if k != "profile"}
+    actuator_cfg = {k: v for k, v in load_params("actuator_segmenter", params).items() if k != "profile"}
+    actuator_cfg["patch"] = PATCH
+    for cfg in (module_cfg, actuator_cfg):  # training measures these on its data set; any values do here
+        cfg["image_mean"], cfg["image_std"] = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
+    torch.manual_seed(0)
+    save_segmenter(models / "module_segmenter.pt", build_segmenter(module_cfg, initialize=False), module_cfg)
+    save_segmenter(models / "actuator_segmenter.pt", build_segmenter(actuator_cfg, initialize=False), actuator_cfg)
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tmp_path_factory) -> Path:
+    """models_dir with both controllers (paper: moves toward 2.5 V; noaug: random), a reconstructor and
+    untrained segmenters."""
+    models = tmp_path_factory.mktemp("models")
+    write_random_controller(models / "controller_paper.pt", "paper", seed=1)
+    write_random_controller(models / "controller_paper_noaug.pt", "paper_noaug", seed=2)
+    write_reconstructor(models / "reconstructor.pt")
+    write_untrained_segmenters(models)
+    return models
+
+
+def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
+    """A tiny, fast experiment: oracle perception, one N, one posture, 2 steps, no MLflow."""
+    return compose_config([f"exp={exp}", f"models_dir={models}", f"out_dir={out}", "perception=oracle",
+                           "steps=2", "tracking=false", "exp.module_counts=[1]", "exp.postures=[rightward]",
+                           "exp.trials=1", *extra])
+
+
+def smoke_params(path: Path, models: Path, **evaluate) -> Path:
+    """A params file with the evaluate section proposed for params.yaml (smoke profile active)."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["profile"] = "smoke"
+    params["evaluate"] = {"rig": "sim", "perception": None, "overrides": [], **evaluate}
+    params.setdefault("smoke", {})["evaluate"] = {
+        "perception": "oracle",
+        "overrides": ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]", f"models_dir={models}"],
+    }
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
