@@ -15,32 +15,10 @@ from src.experiments.metrics import image_mse
 from src.learning.models import Controller, MaskFiller
 from src.perception.extractor import PatchConfig
 from src.perception.pipeline import Observation
-from src.rig import labels as L
 from src.rig.sim import SimRig
-from tests.test_experiments_support import PATCH, write_constant_controller, write_reconstructor
+from tests.test_experiments_support import PATCH, RecordingSim, write_constant_controller, write_reconstructor
 
 ORACLE = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH))
-
-
-class RecordingSim(SimRig):
-    """The sim, recording every command that reaches the actuators; optionally hiding the lowest module
-    from the labels (so the oracle sees one module fewer) on chosen captures."""
-
-    def __init__(self, cfg: dict, n: int, hide_at: set[int] = frozenset(), hide_from: int | None = None) -> None:
-        super().__init__(cfg, n)
-        self.sent: list[np.ndarray] = []
-        self.captures, self.hide_at, self.hide_from = 0, set(hide_at), hide_from
-
-    def _send(self, volts: np.ndarray) -> None:
-        self.sent.append(volts.copy())
-        super()._send(volts)
-
-    def capture(self):
-        frame = super().capture()
-        i, self.captures = self.captures, self.captures + 1
-        if i in self.hide_at or (self.hide_from is not None and i >= self.hide_from):
-            frame.labels[L.module_mask(frame.labels, self.n_modules - 1)] = 0
-        return frame
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,10 @@ test_mlflow*.py. CI has no models/, so everything a test needs is built here, in
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -15,7 +17,11 @@ import yaml
 from src.config import ROOT, load_params
 from src.experiments.config import compose_config
 from src.learning.models import Reconstructor, VoltagePredictor, save_checkpoint
+from src.rig import labels as L
 from src.rig.base import MUSCLES
+from src.rig.sim import SimRig
+
+EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "exp").glob("*.yaml"))
 
 PATCH = {k: v for k, v in load_params("patches", ROOT / "params.yaml").items() if k != "profile"}
 ARCH = {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.0}  # the real network, small for speed
@@ -98,3 +104,47 @@ def smoke_params(path: Path, models: Path, **evaluate) -> Path:
     }
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
+
+
+class RecordingSim(SimRig):
+    """The sim, recording every command that reaches the actuators; optionally hiding the lowest module
+    from the labels (so the oracle sees one module fewer) on chosen captures."""
+
+    def __init__(self, cfg: dict, n: int, hide_at: set[int] = frozenset(), hide_from: int | None = None) -> None:
+        super().__init__(cfg, n)
+        self.sent: list[np.ndarray] = []
+        self.captures, self.hide_at, self.hide_from = 0, set(hide_at), hide_from
+
+    def _send(self, volts: np.ndarray) -> None:
+        self.sent.append(volts.copy())
+        super()._send(volts)
+
+    def capture(self):
+        frame = super().capture()
+        i, self.captures = self.captures, self.captures + 1
+        if i in self.hide_at or (self.hide_from is not None and i >= self.hide_from):
+            frame.labels[L.module_mask(frame.labels, self.n_modules - 1)] = 0
+        return frame
+
+
+@pytest.fixture(scope="session")
+def smoke_suite(tiny_models, tmp_path_factory) -> dict:
+    """Every conf/exp/* through the evaluate stage on the smoke profile, tracked in a fresh MLflow store."""
+    from src.stages import evaluate
+
+    root = tmp_path_factory.mktemp("suite")
+    params = smoke_params(root / "params.yaml", tiny_models)
+    db = root / "mlflow.db"
+    old_uri, old_cwd = os.environ.get("MLFLOW_TRACKING_URI"), os.getcwd()
+    os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{db}"
+    os.chdir(root)  # MLflow puts a new store's artifacts under ./mlruns
+    try:
+        for exp in EXPERIMENTS:
+            evaluate.main(["--exp", exp, "--params", str(params), "--out", str(root / "experiments" / exp)])
+    finally:
+        os.chdir(old_cwd)
+        if old_uri is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = old_uri
+    return {"root": root, "experiments": root / "experiments", "db": db, "params": params}

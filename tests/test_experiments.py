@@ -1,0 +1,220 @@
+"""Experiments end to end on the sim: every conf/exp/* on the smoke profile, user targets, failures,
+interruption, partial results after a kill, the metrics and the summary."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from src.config import ROOT, load_params
+from src.control import TargetError
+from src.data.atomic import write_png
+from src.experiments import metrics as M
+from src.experiments.outputs import STEP_FIELDS
+from src.experiments.runner import ExperimentError, run_experiment
+from src.experiments.summary import build_summary
+from src.rig.sim import SimRig
+from tests.test_experiments_support import EXPERIMENTS, RecordingSim, experiment_config
+
+pytest_plugins = ["tests.test_experiments_support"]  # tiny_models, smoke_suite: one copy for every module
+
+REQUIRED = {"final_nmse_mean", "final_nmse_std", "final_tip_error_mm_mean", "steps_to_90pct"}
+
+
+def test_the_issue_lists_every_experiment():
+    assert set(EXPERIMENTS) >= {"structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss",
+                                "baseline"}
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS)
+def test_every_experiment_config_runs_on_the_smoke_profile(smoke_suite, exp):
+    out = smoke_suite["experiments"] / exp
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["experiment"] == exp and m["rig"] == "sim" and m["steps"] == 2
+    assert m["runs_planned"] > 0 and m["runs_finished"] == m["runs_planned"], m["failed_runs"]
+    series = {v if c == "nominal" else f"{v}:{c}" for v in m["variants"] for c in m["conditions"]}
+    assert set(m["results"]) == series
+    for by_n in m["results"].values():
+        assert set(by_n) == {"2"}  # the smoke profile runs N = 2
+        assert REQUIRED <= set(by_n["2"]) and np.isfinite(by_n["2"]["final_nmse_mean"])
+        assert by_n["2"]["final_tip_error_mm_mean"] is not None
+    with (out / "steps.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * m["runs_planned"]  # steps 0..2 of every run
+    assert {float(v) for r in rows for v in r["volts"].split(";")} <= set(np.arange(0, 5.0001, 1e-3).round(3))
+    for run in (out / "runs").iterdir():
+        assert {"steps.csv", "overlay_first.png", "overlay_final.png", "summary.json"} <= {p.name for p in
+                                                                                             run.iterdir()}
+    assert len(list((out / "curves").glob("*.csv"))) == len(series)
+    assert (out / "figures" / "nmse.png").is_file()
+
+
+def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
+    pert = json.loads((smoke_suite["experiments"] / "perturbation" / "metrics.json").read_text())
+    assert pert["conditions"] == ["nominal", "lighting", "obstacle", "affine"]
+    steps = list(csv.DictReader((smoke_suite["experiments"] / "perturbation" / "steps.csv").open()))
+    first = {r["condition"]: float(r["mse"]) for r in steps if r["step"] == "0" and r["posture"] == "twisted"}
+    assert len(set(first.values())) == 4  # each condition shows the robot differently at the same voltages
+    mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
+    filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
+    assert filled == {"with_reconstruction": 2, "without_reconstruction": 0}  # one channel per module, N = 2
+    base = json.loads((smoke_suite["experiments"] / "baseline" / "metrics.json").read_text())
+    assert base["probe_captures"] == {"ibvs_broyden": 6}
+
+
+def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
+    md = tmp_path / "summary.md"
+    text = build_summary(smoke_suite["experiments"], md, tmp_path / "figures")
+    for row in ("5-module final error", "5-module twisted, 5 trials", "convergence", "augmentation ablation",
+                "perturbation: lighting", "perturbation: obstacle", "perturbation: affine", "payload 500 g",
+                "mask loss", "data capture", "training"):
+        assert f"| {row}" in text
+    for heading in ("Structural", "Repeatability", "Augmentation ablation", "Visual perturbations", "Payload",
+                    "Mask loss", "Baseline"):
+        assert f"## {heading}" in text
+    assert "*Not run.*" not in text
+    for name in ("structural_nmse", "structural_overlays", "ablation_final", "perturbation_overlays",
+                 "payload_nmse", "mask_loss_nmse", "baseline_final"):
+        assert f"(figures/{name}.png)" in text and (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000
+    assert "N=2: no 5-module runs" in text  # the smoke profile says so instead of claiming the 5-module figure
+
+
+def test_steps_to_90pct_and_aggregation():
+    assert M.steps_to_fraction([1.0, 0.5, 0.2, 0.1, 0.1]) == 3  # 90 % of the 0.9 reduction = 0.81
+    assert M.steps_to_fraction([1.0, 0.12, 0.1]) == 1
+    assert M.steps_to_fraction([1.0, 1.1, 1.2]) is None
+    runs = [{"status": "finished", "series": "paper", "n_modules": 3, "nmse_curve": c, "final_nmse": c[-1],
+             "final_tip_error_mm": tip, "final_backbone_error_mm": 1.0, "final_iou_mean": 0.5,
+             "noise_floor_nmse": 0.05, "initial_mse": 100.0} for c, tip in (([1.0, 0.4, 0.2], 10.0),
+                                                                            ([1.0, 0.6, 0.4], 20.0))]
+    runs.append({**runs[0], "status": "failed"})
+    r = M.aggregate(runs)["paper"]["3"]
+    assert r["runs"] == 2 and r["final_nmse_mean"] == pytest.approx(0.3)
+    assert r["final_nmse_std"] == pytest.approx(np.std([0.2, 0.4], ddof=1), abs=1e-4)
+    assert r["final_tip_error_mm_mean"] == 15.0 and r["steps_to_90pct"] == 2
+
+
+def test_user_target_voltages_set_the_module_count(tiny_models, tmp_path):
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "target.voltages=[[4,0,1],[0,1,4]]")
+    m = run_experiment(cfg)
+    assert set(m["results"]["paper"]) == {"2"} and m["postures"] == ["custom"]
+    assert (tmp_path / "out" / "targets" / "n2_custom.png").is_file()
+    with pytest.raises(ValueError, match="target.voltages"):
+        run_experiment(experiment_config("structural", tiny_models, tmp_path / "bad", "target.voltages=[[6,0,0]]"))
+
+
+def test_user_target_image(tiny_models, tmp_path, clean_cfg):
+    with SimRig(clean_cfg, 3) as rig:
+        frame = rig.step([[0, 2, 4]] * 3)
+    write_png(tmp_path / "target.png", frame.image)
+    write_png(tmp_path / "target_labels.png", frame.labels)
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", f"target.image={tmp_path / 'target.png'}",
+                            f"target.labels={tmp_path / 'target_labels.png'}")
+    m = run_experiment(cfg)
+    assert set(m["results"]["paper"]) == {"3"} and m["runs_finished"] == 1
+    assert m["results"]["paper"]["3"]["final_tip_error_mm_mean"] is None  # no ground truth for a file target
+    assert m["noise_floor_mse"] == {}
+    # the learned perception (here: untrained segmenters that find nothing) must say so, not guess
+    learned = experiment_config("structural", tiny_models, tmp_path / "l", f"target.image={tmp_path / 'target.png'}",
+                                "perception=learned")
+    with pytest.raises(TargetError, match="0 modules detected"):
+        run_experiment(learned)
+    both = experiment_config("structural", tiny_models, tmp_path / "b", f"target.image={tmp_path / 'target.png'}",
+                             "target.voltages=[[1,1,1]]")
+    with pytest.raises(ValueError, match="not both"):
+        run_experiment(both)
+
+
+def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_path, clean_cfg):
+    rigs = []
+
+    def factory(cfg, n):
+        # captures 0-3 are the two targets; the first run's steps 2 and 3 see one module fewer
+        rigs.append(RecordingSim(cfg, n, hide_at={5, 6}))
+        return rigs[-1]
+
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "exp.module_counts=[2]",
+                            "exp.postures=[rightward,leftward]", "steps=4", "max_skipped_steps=2")
+    with pytest.raises(ExperimentError, match="1 of 2 runs failed"):
+        run_experiment(cfg, rig_factory=factory, raise_on_failure=True)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["runs_finished"] == 1 and len(m["failed_runs"]) == 1
+    assert "max_skipped_steps = 2" in m["failed_runs"][0]["error"]
+    assert m["results"]["paper"]["2"]["runs"] == 1
+    failed = json.loads((tmp_path / "out" / "runs" / "paper_n2_rightward_t0" / "summary.json").read_text())
+    assert failed["status"] == "failed" and failed["skipped_steps"] == 1
+    assert not rigs[0].sent[-1].any()
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError])
+def test_rig_vents_when_interrupted_mid_experiment(tiny_models, tmp_path, clean_cfg, error):
+    rigs = []
+
+    class Interrupted(RecordingSim):
+        settles = 0
+
+        def settle(self):
+            Interrupted.settles += 1
+            if Interrupted.settles == 5:  # target (1), then the run's steps 0, 1, 2 and here step 3
+                raise error("operator pressed Ctrl-C" if error is KeyboardInterrupt else "rig fault")
+            super().settle()
+
+    def factory(cfg, n):
+        rigs.append(Interrupted(cfg, n))
+        return rigs[-1]
+
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "steps=6")
+    with pytest.raises(error):
+        run_experiment(cfg, rig_factory=factory)
+    rig = rigs[0]
+    assert rig.sent[-1].tolist() == [[0.0, 0.0, 0.0]] and rig._renderer is None  # vented and closed
+    assert any(v.any() for v in rig.sent)  # it was pressurized before
+    summary = json.loads((tmp_path / "out" / "runs" / "paper_n1_rightward_t0" / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["steps_done"] == 2
+    assert len(list(csv.DictReader((tmp_path / "out" / "steps.csv").open()))) == 3
+
+
+def test_partial_results_survive_a_kill(tiny_models, tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "src.run_experiment", "exp=structural", f"models_dir={tiny_models}",
+           f"out_dir={out}", "perception=oracle", "steps=30", "tracking=false", "exp.module_counts=[1]",
+           "exp.postures=[rightward,leftward]", "exp.variants.paper.reconstruct=false"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    second = out / "runs" / "paper_n1_leftward_t0" / "steps.csv"
+    deadline = time.monotonic() + 90
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if second.is_file() and len(second.read_text().splitlines()) >= 4:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert second.is_file(), "the second run never started"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    m = json.loads((out / "metrics.json").read_text())  # complete JSON, rewritten after the first run
+    assert m["runs_finished"] == 1 and set(m["results"]["paper"]) == {"1"}
+    with (out / "steps.csv").open() as f:
+        lines = f.read().splitlines()
+    rows = list(csv.reader(lines))
+    assert rows[0] == STEP_FIELDS and all(len(r) == len(STEP_FIELDS) for r in rows[1:-1])
+    done = [r for r in rows[1:] if len(r) == len(STEP_FIELDS) and r[0] == "paper_n1_leftward_t0"]
+    assert len(done) >= 3  # the killed run kept its finished steps
+    assert (out / "runs" / "paper_n1_leftward_t0" / "overlay_first.png").is_file()
+    assert not (out / "runs" / "paper_n1_leftward_t0" / "summary.json").exists()
+
+
+def test_evaluate_reads_its_params_section(tmp_path, tiny_models):
+    from tests.test_experiments_support import smoke_params
+
+    params = load_params("evaluate", smoke_params(tmp_path / "params.yaml", tiny_models))
+    assert params["profile"] == "smoke" and params["perception"] == "oracle" and "steps=2" in params["overrides"]
