@@ -50,8 +50,10 @@ def test_mlflow_server_shows_runs_curves_and_artifacts(smoke_suite, tmp_path):
     cmd = [str(mlflow), "server", "--backend-store-uri", f"sqlite:///{smoke_suite['db']}", "--host", "127.0.0.1",
            "--port", str(port), "--workers", "1"]
     log = (tmp_path / "server.log").open("w")
+    # like `make mlflow-ui`: no background job workers
+    env = {**os.environ, "MLFLOW_TRACKING_URI": "", "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     proc = subprocess.Popen(cmd, cwd=smoke_suite["root"], stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                            env={**os.environ, "MLFLOW_TRACKING_URI": ""})
+                            env=env)
     api = Api(f"http://127.0.0.1:{port}")
     try:
         deadline = time.monotonic() + 90

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-TOPICS = ["capture", "perception"]
+TOPICS = ["capture", "perception", "control_step"]
 
 
 def main() -> None:

@@ -1,0 +1,90 @@
+"""Full control-step compute latency by module count (target ≤ 500 ms for N = 5 on 2 CPU cores).
+
+One step of the paper's controller on a sim image: perception (module segmenter, extractor, actuator
+segmenter on every patch in one batch) + reconstruction + one batched voltage-predictor pass + the
+update. `latency_ms` is the worst case: one channel of every module missing, so the reconstructor runs
+for all N; `latency_ms_no_missing_channel` skips it. Median over repeated steps after a warm-up. The
+trained segmenters are required; a controller or reconstructor checkpoint that is not there yet is
+replaced by the same architecture with random weights (same compute), and the report says so.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+
+import numpy as np
+import torch
+
+from src.bench import write_report
+from src.config import ROOT, load_rig_config
+from src.control.controller import WholeBodyController
+from src.control.perception import FramePerception
+from src.experiments.config import compose_config
+from src.experiments.targets import posture_volts
+from src.learning.models import Controller, MaskFiller, Reconstructor, VoltagePredictor
+from src.rig.sim import SimRig
+
+MODELS = ROOT / "models"
+ARCH = {"channels": [32, 64, 128], "hidden": 128, "dropout": 0.3}  # the paper's network, as trained
+
+
+def _predictor(patch: dict) -> tuple[Controller, str]:
+    path = MODELS / "controller_paper.pt"
+    if path.is_file():
+        return Controller.load(path), str(path.relative_to(ROOT))
+    meta = {"kind": "controller", "arch": ARCH, "patch": patch, "v_max": 5.0, "gain": 0.5, "predicts": "absolute"}
+    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
+    return Controller(model, meta), "random weights (models/controller_paper.pt not there yet)"
+
+
+def _filler() -> tuple[MaskFiller, str]:
+    path = MODELS / "reconstructor.pt"
+    if path.is_file():
+        return MaskFiller.load(path), str(path.relative_to(ROOT))
+    return MaskFiller(Reconstructor(16), {"v_max": 5.0}), "random weights (models/reconstructor.pt not there yet)"
+
+
+def main(repeats: int = 5) -> None:
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
+    perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt")
+    predictor, predictor_src = _predictor(perception.patch.as_dict())
+    filler, filler_src = _filler()
+    worst = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench")
+    plain = WholeBodyController(perception, predictor, filler=filler, name="bench")
+    cfg, postures = load_rig_config("sim"), compose_config()["postures"]
+    latency, plain_latency, parts, detected = {}, {}, {}, {}
+    for n in range(1, 6):
+        with SimRig(cfg, n) as rig:
+            target = rig.step(posture_volts(postures, "twisted", n, rig.v_max))
+            current = rig.step(posture_volts(postures, "rightward", n, rig.v_max))
+        for ctl in (worst, plain):
+            ctl.set_target(target)
+        volts = np.zeros((n, 3))
+        runs = {"worst": [], "plain": []}
+        for key, ctl in (("worst", worst), ("plain", plain)):
+            ctl.step(current, volts)  # warm-up
+            runs[key] = [ctl.step(current, volts) for _ in range(repeats)]
+        steps = [r for r in runs["worst"] if not r.skipped]
+        detected[str(n)] = runs["worst"][0].n_detected
+        if not steps:
+            latency[str(n)] = None
+            continue
+        latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in steps), 1)
+        plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]
+                                                        if not r.skipped), 1)
+        parts[str(n)] = {k: round(statistics.median(r.timing_ms[k] for r in steps), 1)
+                         for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
+    write_report("control_step", {
+        "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
+        "parts_ms": parts, "modules_detected": detected, "threads": torch.get_num_threads(),
+        "device": str(perception.learned.device),
+        "controller": predictor_src, "reconstructor": filler_src, "repeats": repeats,
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    })
+
+
+if __name__ == "__main__":
+    main()
