@@ -45,6 +45,21 @@ def _filler() -> tuple[MaskFiller, str]:
     return MaskFiller(Reconstructor(16), {"v_max": 5.0}), "random weights (models/reconstructor.pt not there yet)"
 
 
+def _pair(perception: FramePerception, cfg: dict, postures: dict, n: int) -> tuple | None:
+    """(target, current) sim frames, both with n modules detected: the first such pair of postures."""
+    with SimRig(cfg, n) as rig:
+        frames = [("rest", rig.step(np.zeros((n, 3))))]
+        frames += [(name, rig.step(posture_volts(postures, name, n, rig.v_max))) for name in postures]
+    counted = [(name, f) for name, f in frames if perception.observe(f).n_modules == n]
+    targets = [x for x in counted if x[0] != "rest"]
+    currents = [x for x in counted if x[0] == "rest"] + targets
+    for target in targets:
+        for current in currents:
+            if current[0] != target[0]:
+                return target, current
+    return None
+
+
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
@@ -55,31 +70,29 @@ def main(repeats: int = 5) -> None:
     worst = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench")
     plain = WholeBodyController(perception, predictor, filler=filler, name="bench")
     cfg, postures = load_rig_config("sim"), compose_config()["postures"]
-    latency, plain_latency, parts, detected = {}, {}, {}, {}
+    latency, plain_latency, parts, images = {}, {}, {}, {}
     for n in range(1, 6):
-        with SimRig(cfg, n) as rig:
-            target = rig.step(posture_volts(postures, "twisted", n, rig.v_max))
-            current = rig.step(posture_volts(postures, "rightward", n, rig.v_max))
-        for ctl in (worst, plain):
-            ctl.set_target(target)
+        pair = _pair(perception, cfg, postures, n)
+        if pair is None:  # a step on a miscounted image is skipped and would time perception alone
+            latency[str(n)] = plain_latency[str(n)] = None
+            images[str(n)] = "no posture pair the module segmenter counts right"
+            continue
+        (target_name, target), (current_name, current) = pair
+        images[str(n)] = f"target {target_name}, current {current_name}"
         volts = np.zeros((n, 3))
-        runs = {"worst": [], "plain": []}
+        runs = {}
         for key, ctl in (("worst", worst), ("plain", plain)):
+            ctl.set_target(target, n)
             ctl.step(current, volts)  # warm-up
             runs[key] = [ctl.step(current, volts) for _ in range(repeats)]
-        steps = [r for r in runs["worst"] if not r.skipped]
-        detected[str(n)] = runs["worst"][0].n_detected
-        if not steps:
-            latency[str(n)] = None
-            continue
-        latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in steps), 1)
-        plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]
-                                                        if not r.skipped), 1)
-        parts[str(n)] = {k: round(statistics.median(r.timing_ms[k] for r in steps), 1)
+        runs = {k: [r for r in v if not r.skipped] or v for k, v in runs.items()}  # a noisy miscount: perception only
+        latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["worst"]), 1)
+        plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
+        parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
                          for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
-        "parts_ms": parts, "modules_detected": detected, "threads": torch.get_num_threads(),
+        "parts_ms": parts, "images": images, "threads": torch.get_num_threads(),
         "device": str(perception.learned.device),
         "controller": predictor_src, "reconstructor": filler_src, "repeats": repeats,
         "load_average_1min": round(os.getloadavg()[0], 2),

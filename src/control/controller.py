@@ -49,9 +49,11 @@ class VisualController(ABC):
         self.perception, self.v_max, self.name = perception, float(v_max), name
         self.target: Observation | None = None
 
-    def set_target(self, frame: Frame, n_modules: int | None = None) -> Observation:
-        """Perceive the target image (once per run); `n_modules`: the robot's, when known."""
-        obs = self.perception.observe(frame)
+    def set_target(self, frame: Frame, n_modules: int | None = None,
+                   observation: Observation | None = None) -> Observation:
+        """Perceive the target image (or take its `observation`, made by this perception); `n_modules`: the
+        robot's, when known."""
+        obs = self.perception.observe(frame) if observation is None else observation
         if obs.n_modules == 0:
             raise TargetError("target image: no modules detected")
         if n_modules is not None and obs.n_modules != n_modules:

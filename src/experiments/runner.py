@@ -252,15 +252,21 @@ class RunRecorder:
 
 
 def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig: Rig, cfg: dict,
-                outputs: ExperimentOutputs, seed: list[int]) -> tuple[dict, list[dict]]:
-    """One run; returns its summary and step rows. Failures of the run itself are recorded, not raised."""
+                outputs: ExperimentOutputs, seed: list[int], seen: dict | None = None) -> tuple[dict, list[dict]]:
+    """One run; returns its summary and step rows. Failures of the run itself are recorded, not raised.
+
+    `seen` caches target observations per (perception, target): each target image is perceived once.
+    """
     recorder = RunRecorder(spec, target, outputs)
     t0 = time.perf_counter()
     rig.vent()
     rig.reseed(seed)
     status, error, probes = "finished", "", 0
     try:
-        controller.set_target(target.frame, spec.n_modules)
+        key = (id(controller.perception), spec.n_modules, spec.posture)
+        if seen is not None and key not in seen:
+            seen[key] = controller.perception.observe(target.frame)
+        controller.set_target(target.frame, spec.n_modules, seen.get(key) if seen is not None else None)
         episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
         probes = episode.probe_captures
@@ -400,6 +406,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
         try:
             for n in sorted({t[0] for t in targets}):
                 captured: list[tuple[int, Target]] = []
+                seen: dict = {}  # target observations, per perception
                 for p_index, (tn, posture, volts, frame) in enumerate(targets):
                     if tn != n:
                         continue
@@ -416,7 +423,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                             for variant, controller in controllers.items():
                                 spec = RunSpec(variant, condition, n, target.posture, trial)
                                 seed = [cfg["seed"], n, p_index, trial, 1 + c_index]
-                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed)
+                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed, seen)
                                 summaries.append(summary)
                                 log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
                                          planned, spec.run_id, rows[0]["nmse"] if rows else "-",
