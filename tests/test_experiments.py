@@ -218,3 +218,41 @@ def test_evaluate_reads_its_params_section(tmp_path, tiny_models):
 
     params = load_params("evaluate", smoke_params(tmp_path / "params.yaml", tiny_models))
     assert params["profile"] == "smoke" and params["perception"] == "oracle" and "steps=2" in params["overrides"]
+
+
+def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(monkeypatch, clean_cfg):
+    from src.config import deep_merge
+    from src.experiments.runner import RigPool, WarpedFeedback
+
+    prompts = []
+    monkeypatch.setattr("builtins.input", lambda text="": prompts.append(text) or "")
+    affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
+    conditions = {"nominal": {}, "lighting": {"scene": {"light_gain": 0.9}, "instructions": "Dim the light."},
+                  "affine": {"scene": {"feedback_affine": affine}, "instructions": None}}
+    opened = []
+
+    def factory(cfg, n):  # the physical robot: the same one whatever the condition
+        assert cfg["kind"] == "hardware" and cfg["scene"] == clean_cfg["scene"]
+        opened.append(RecordingSim(clean_cfg, n))
+        return opened[-1]
+
+    pool = RigPool({**clean_cfg, "kind": "hardware"}, conditions, factory)
+    try:
+        pool.get(2, "nominal")
+        pool.get(2, "lighting")
+        warped = pool.get(2, "affine")
+        pool.get(2, "nominal")
+        pool.get(3, "nominal")
+        assert len(opened) == 2 and isinstance(warped, WarpedFeedback) and warped.inner is opened[0]
+        assert [p.split(" ", 3)[:3] for p in prompts] == [["Mount", "the", "2-module"], ["[lighting]", "Dim", "the"],
+                                                         ["[nominal]", "Restore", "the"], ["Mount", "the", "3-module"]]
+        assert not opened[0].sent[-1].any() and opened[0]._renderer is None  # closed (vented) when N changed
+    finally:
+        pool.close()
+    volts = [[0, 2, 4]] * 2
+    with RecordingSim(clean_cfg, 2) as plain:
+        soft = WarpedFeedback(plain, affine).step(volts)
+    with SimRig(deep_merge(clean_cfg, {"scene": {"feedback_affine": affine}}), 2) as sim:
+        native = sim.step(volts)
+    assert np.abs(soft.image.astype(int) - native.image).mean() < 0.5
+    assert (soft.labels == native.labels).mean() > 0.999

@@ -72,12 +72,13 @@ def run_episode(rig: Rig, controller: VisualController, steps: int, *, initial_v
             volts = rig.volts.copy()
             on_step(StepRecord(t, frame, volts, result, round(1000 * (time.perf_counter() - t0), 2)))
     except BaseException:
-        _vent(rig)
+        vent_quietly(rig)
         raise
     return Episode(steps, probes, volts)
 
 
-def _vent(rig: Rig) -> None:
+def vent_quietly(rig: Rig) -> None:
+    """Vent on the way out of an error: a second failure is logged, the first one is what propagates."""
     try:
         rig.vent()
     except Exception as e:  # the original error matters more; the rig's close() vents again

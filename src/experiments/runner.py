@@ -24,7 +24,7 @@ import numpy as np
 
 from src.config import deep_merge
 from src.control import ModuleCountError, TargetError, VisualController, build_controller, run_episode
-from src.control.loop import StepRecord
+from src.control.loop import StepRecord, vent_quietly
 from src.experiments import metrics as M
 from src.experiments import plots
 from src.experiments.outputs import ExperimentOutputs, safe_name
@@ -169,7 +169,7 @@ class RigPool:
                 input(f"Mount the {n}-module robot on the frame, then press Enter ")
             self.rig = self.factory(cfg, n).__enter__()
             self.key = key
-        if self.physical and condition != self.condition:
+        if self.physical and condition != self.condition and not (condition == NOMINAL and self.condition is None):
             text = (self.conditions[condition] or {}).get("instructions") if condition != NOMINAL else \
                 "Restore the nominal set-up (normal light, nothing added to the scene or the robot)."
             if text:
@@ -278,7 +278,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         outputs.write_run_summary(spec.run_id, summary)
         raise
     finally:
-        rig.vent()
+        vent_quietly(rig)
     if recorder.last_frame is not None:
         outputs.write_overlay(spec.run_id, "final", target.frame, recorder.last_frame)
     summary = recorder.summary(status, error, probes, time.perf_counter() - t0)
