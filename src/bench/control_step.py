@@ -17,32 +17,32 @@ import numpy as np
 import torch
 
 from src.bench import write_report
-from src.config import ROOT, load_rig_config
+from src.config import ROOT, load_params, load_rig_config
 from src.control.controller import WholeBodyController
 from src.control.perception import FramePerception
 from src.experiments.config import compose_config
 from src.experiments.targets import posture_volts
-from src.learning.models import Controller, MaskFiller, Reconstructor, VoltagePredictor
+from src.learning.models import Controller, MaskFiller, Reconstructor, build_predictor
 from src.rig.sim import SimRig
 
 MODELS = ROOT / "models"
-ARCH = {"channels": [32, 64, 128], "hidden": 128, "dropout": 0.3}  # the paper's network, as trained
 
 
 def _predictor(patch: dict) -> tuple[Controller, str]:
     path = MODELS / "controller_paper.pt"
     if path.is_file():
         return Controller.load(path), str(path.relative_to(ROOT))
-    meta = {"kind": "controller", "arch": ARCH, "patch": patch, "v_max": 5.0, "gain": 0.5, "predicts": "absolute"}
-    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
-    return Controller(model, meta), "random weights (models/controller_paper.pt not there yet)"
+    arch = load_params("controller_paper", ROOT / "params.yaml")["arch"]  # the network the pipeline trains
+    meta = {"kind": "controller", "arch": arch, "patch": patch, "v_max": 5.0, "gain": 0.5, "predicts": "absolute"}
+    return Controller(build_predictor(meta), meta), "random weights (models/controller_paper.pt not there yet)"
 
 
 def _filler() -> tuple[MaskFiller, str]:
     path = MODELS / "reconstructor.pt"
     if path.is_file():
         return MaskFiller.load(path), str(path.relative_to(ROOT))
-    return MaskFiller(Reconstructor(16), {"v_max": 5.0}), "random weights (models/reconstructor.pt not there yet)"
+    base = int(load_params("reconstructor", ROOT / "params.yaml")["arch"]["base"])
+    return MaskFiller(Reconstructor(base), {"v_max": 5.0}), "random weights (models/reconstructor.pt not there yet)"
 
 
 def _pair(perception: FramePerception, cfg: dict, postures: dict, n: int) -> tuple | None:
