@@ -198,11 +198,19 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     if common:
         still = float(np.mean([without[n] for n in common]))
         better = float(np.mean([without[n] - with_[n] for n in common]))
-        ok = still >= 0.8 and better > 0
+        ok = still >= 0.8 and better >= 0.05
     ours = ", ".join(f"N={n}: {fmt(without[n])} → {fmt(with_[n])}" for n in common) or "–"
     rows.append(f"| mask loss | without reconstruction the robot hardly moves; with it the error decreases | "
-                f"final NMSE without → with: {ours} | without ≥ 0.8 on average, with below without | "
+                f"final NMSE without → with: {ours} | without ≥ 0.8 on average, with at least 0.05 below it | "
                 f"{verdict(ok)} |")
+    # the baseline (no paper figure): who ends lower, per N
+    base = exps.get("baseline")
+    ours_b, ibvs = finals_by_n(base, PAPER), finals_by_n(base, "ibvs_broyden")
+    common = sorted(set(ours_b) & set(ibvs))
+    listed = ", ".join(f"N={n}: {fmt(ours_b[n])} vs {fmt(ibvs[n])}" for n in common) or "–"
+    lower = sum(ours_b[n] < ibvs[n] for n in common)
+    rows.append(f"| baseline (ours): IBVS + Broyden Jacobian | – | paper's controller vs IBVS: {listed} | "
+                f"reported: the paper's controller is lower for {lower} of {len(common)} module counts | – |")
     # timings
     cap = timings.get("capture")
     ours = f"grid {cap['grid_s'] / 60:.1f} min, poses {cap['poses_s'] / 60:.1f} min (sim)" if cap else "–"
