@@ -129,9 +129,9 @@ controller_paper_noaug:    # the ablation: same network and budget, no augmentat
 
 reconstructor:             # three light U-Nets, one per missing channel, on the augmented set
   kind: reconstructor
-  arch: {base: 16}
+  arch: {base: 8}          # 8-16-32 channels: ≈0.5 s per step of all three on 2 CPU cores at batch 16
   iterations: 1200
-  batch_size: 32
+  batch_size: 16
   lr: 0.001
   eval_every: 100
   val_fraction: 0.1
