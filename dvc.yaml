@@ -115,6 +115,8 @@ stages:
       - data/coco/heldout_modules
       - data/coco/heldout_actuators
       - data/capture/heldout
+    params:
+      - perception
     metrics:
       - reports/segmenters/metrics.json:
           cache: false

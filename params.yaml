@@ -60,6 +60,10 @@ module_segmenter:
   checkpoint_every: 50
   seed: 0
 
+perception:                # run-time choices of the learned perception chain
+  module_score_thresh: 0.7 # module detections kept (real modules score >= 0.97; stray half-module
+                           # proposals on strongly bent chains 0.5-0.65)
+
 actuator_patches:          # patches cut by the module extractor, labelled from ground truth on the sim
   multi_module: 50         # from N >= 2 pose images
   single_module: 50        # from N = 1 pose images

@@ -12,7 +12,7 @@ import time
 import torch
 
 from src.bench import write_report
-from src.config import ROOT
+from src.config import ROOT, load_params
 from src.data.atomic import read_png
 from src.data.capture import read_manifest
 from src.perception.pipeline import LearnedPerception
@@ -20,7 +20,9 @@ from src.perception.pipeline import LearnedPerception
 
 def main(images_per_n: int = 4, repeats: int = 3) -> None:
     torch.set_flush_denormal(True)
-    perception = LearnedPerception(ROOT / "models/module_segmenter.pt", ROOT / "models/actuator_segmenter.pt")
+    thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+    perception = LearnedPerception(ROOT / "models/module_segmenter.pt", ROOT / "models/actuator_segmenter.pt",
+                                   module_score_thresh=thresh)
     heldout = ROOT / "data/capture/heldout"
     records = read_manifest(heldout)
     perception.observe(read_png(heldout / records[0]["file"]))  # warm-up

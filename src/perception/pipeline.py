@@ -48,14 +48,21 @@ def empty_observation(size: int) -> Observation:
 
 
 class LearnedPerception:
-    """The two segmenters from their checkpoints; the actuator checkpoint carries the patch config."""
+    """The two segmenters from their checkpoints; the actuator checkpoint carries the patch config.
 
-    def __init__(self, module_ckpt: str | Path, actuator_ckpt: str | Path, device: str | None = None) -> None:
+    `module_score_thresh` overrides the module detection threshold recorded at training time (a
+    run-time choice: on strongly bent chains a stray half-module proposal scores 0.5–0.65 while
+    every real module scores ≥ 0.97).
+    """
+
+    def __init__(self, module_ckpt: str | Path, actuator_ckpt: str | Path, device: str | None = None,
+                 module_score_thresh: float | None = None) -> None:
         self.device = torch.device(device) if device else default_device()
         self.module_model, self.module_cfg = load_segmenter(module_ckpt, self.device)
         self.actuator_model, self.actuator_cfg = load_segmenter(actuator_ckpt, self.device)
         self.patch = PatchConfig.from_dict(self.actuator_cfg["patch"])
-        self.module_score = float(self.module_cfg["score_thresh"])
+        self.module_score = float(module_score_thresh if module_score_thresh is not None
+                                  else self.module_cfg["score_thresh"])
         self.mask_cfg = self.actuator_cfg["actuator_masks"]
 
     def detect_modules(self, image: np.ndarray) -> np.ndarray:

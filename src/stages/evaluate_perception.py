@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from src.config import load_params
 from src.data import atomic
 from src.data.capture import read_manifest
 from src.perception.extractor import box_iou
@@ -76,6 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--coco", default="data/coco")
     ap.add_argument("--heldout", default="data/capture/heldout")
     ap.add_argument("--out", default="reports/segmenters/metrics.json")
+    ap.add_argument("--params", default="params.yaml")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     models, coco = Path(args.models), Path(args.coco)
@@ -86,8 +88,11 @@ def main(argv: list[str] | None = None) -> None:
                              ("actuator", "actuator_segmenter.pt", "heldout_actuators")):
         ap_ = evaluate_coco(models / ckpt, coco / data / "val.json", device)
         metrics[name] = {k: ap_[k] for k in keys}
-    perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt", str(device))
+    runtime = load_params("perception", args.params)
+    perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt", str(device),
+                                   float(runtime["module_score_thresh"]))
     metrics |= evaluate_chain(perception, Path(args.heldout))
+    metrics["module_score_thresh"] = perception.module_score
     atomic.write_json(args.out, metrics)
     log.info("%s", json.dumps(metrics))
 
