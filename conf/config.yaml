@@ -7,7 +7,8 @@ defaults:
   - override hydra/job_logging: stdout   # log to the terminal; no files of Hydra's own
   - _self_
 
-steps: 10                  # control steps per run (the paper converges in about 4 steps at K = 0.5)
+steps: 8                   # control steps per run: twice the paper's convergence (about 4 at K = 0.5); the
+                           # default evaluate (all experiments, ≈190 runs) then fits about 16 min on 2 cores
 initial_volts: 0.0         # every run starts from the vented robot (this voltage on every muscle)
 max_skipped_steps: 3       # consecutive steps skipped on a module-count mismatch before a run ends
 seed: 0                    # sensor-noise streams of the sim derive from it (per target and per run)

@@ -83,7 +83,8 @@ def main(repeats: int = 5) -> None:
         runs = {}
         for key, ctl in (("worst", worst), ("plain", plain)):
             ctl.set_target(target, n)
-            ctl.step(current, volts)  # warm-up
+            for _ in range(2):  # warm-up
+                ctl.step(current, volts)
             runs[key] = [ctl.step(current, volts) for _ in range(repeats)]
         runs = {k: [r for r in v if not r.skipped] or v for k, v in runs.items()}  # a noisy miscount: perception only
         latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["worst"]), 1)
