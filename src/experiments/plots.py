@@ -64,8 +64,9 @@ def plot_bars(path: str | Path, groups: dict[str, dict[int, tuple[float, float]]
 
 
 def overlay_grid(path: str | Path, cells: list[list[np.ndarray | None]], row_labels: list[str],
-                 col_labels: list[str], title: str) -> Path:
-    """Images in a grid (None leaves a cell empty), rows and columns labelled."""
+                 col_labels: list[str], title: str, notes: list[list[str]] | None = None) -> Path:
+    """Images in a grid (None leaves a cell empty), rows and columns labelled; `notes` are written in red
+    under a cell (e.g. why a run failed)."""
     rows, cols = len(cells), max(len(r) for r in cells)
     fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 2.2 * rows), squeeze=False)
     for i in range(rows):
@@ -74,10 +75,14 @@ def overlay_grid(path: str | Path, cells: list[list[np.ndarray | None]], row_lab
             ax.set_xticks([])
             ax.set_yticks([])
             img = cells[i][j] if j < len(cells[i]) else None
+            note = notes[i][j] if notes and j < len(notes[i]) else ""
             if img is not None:
                 ax.imshow(img)
-            else:
+            elif not note:
                 ax.axis("off")
+            if note:
+                ax.text(0.5, 0.02, note, transform=ax.transAxes, ha="center", va="bottom", fontsize=6, color="red",
+                        wrap=True)
             if i == 0:
                 ax.set_title(col_labels[j], fontsize=8)
             if j == 0:

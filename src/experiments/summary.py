@@ -79,22 +79,26 @@ def overlay_figure(path: Path, exp: dict, rows: list[tuple[str, object]], which:
     """A grid of overlays: one row per (label, predicate on a run summary), one column per posture."""
     present = {r["posture"] for r in exp["runs"]}
     postures = [p for p in exp["metrics"].get("postures", []) if p in present] or sorted(present)
-    cells, labels = [], []
+    cells, labels, notes = [], [], []
     for label, pred in rows:
-        row = []
+        row, why = [], []
         for posture in postures:
             run = next((r for r in exp["runs"] if pred(r) and r["posture"] == posture), None)
             png = exp["dir"] / "runs" / run["run"] / f"overlay_{which}.png" if run else None
             row.append(read_png(png) if png is not None and png.is_file() else None)
-        if any(img is not None for img in row):
+            why.append("" if run is None or run["status"] == "finished" else
+                       ("target miscounted" if run["error"].startswith("target") else
+                        f"{run['status']} at step {run['steps_done']}"))
+        if any(img is not None for img in row) or any(why):
             present = [img for img in row if img is not None]
-            y0, x0, y1, x1 = _crop_box(present)
+            y0, x0, y1, x1 = _crop_box(present) if present else (0, 0, 1, 1)
             cells.append([None if img is None else img[y0:y1, x0:x1] for img in row])
             labels.append(label)
+            notes.append(why)
     if not cells:
         return None
     return plots.overlay_grid(path, cells, labels, postures, f"{exp['metrics']['title']}: {which} step "
-                                                            f"(target red, actual blue)")
+                                                            f"(target red, actual blue)", notes)
 
 
 def figure_link(path: Path | None, md_dir: Path, alt: str) -> str:
@@ -143,8 +147,13 @@ def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
     return n, result(exp, series, n)
 
 
-def _n_note(n: int | None) -> str:
-    return "" if n in (None, 5) else f" (N={n}: no 5-module runs)"
+def _n_note(n: int | None, exp: dict | None = None, series: str = PAPER) -> str:
+    notes = [] if n in (None, 5) else [f"N={n}: no 5-module runs"]
+    if exp is not None and n is not None:
+        failed = sum(r["status"] != "finished" for r in exp["runs"] if r["series"] == series and r["n_modules"] == n)
+        if failed:
+            notes.append(f"{failed} more failed")
+    return f" ({'; '.join(notes)})" if notes else ""
 
 
 def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
@@ -156,12 +165,12 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     n5, r5 = top(st, PAPER)
     ok = None if r5 is None else r5["final_nmse_mean"] <= 0.4 + TOL
     rows.append(f"| 5-module final error | NMSE ≈ 0.4 | {pm(r5)} over {r5['runs'] if r5 else 0} postures"
-                f"{_n_note(n5)} | mean ≤ 0.5 | {verdict(ok)} |")
+                f"{_n_note(n5, st)} | mean ≤ 0.5 | {verdict(ok)} |")
     # repeatability
     nr, rr = top(rep, PAPER)
     ok = None if rr is None else (rr["final_nmse_mean"] <= 0.33 + TOL and rr["final_nmse_std"] <= 0.05)
     rows.append(f"| 5-module twisted, 5 trials | 0.33 ± 0.01 | {pm(rr, nd=3)} over {rr['runs'] if rr else 0} runs"
-                f"{_n_note(nr)} | mean ≤ 0.43 and std ≤ 0.05 | {verdict(ok)} |")
+                f"{_n_note(nr, rep)} | mean ≤ 0.43 and std ≤ 0.05 | {verdict(ok)} |")
     # convergence
     steps = {int(n): r["steps_to_90pct"] for n, r in (st["metrics"]["results"].get(PAPER, {}) if st else {}).items()}
     known = [s for s in steps.values() if s is not None]
@@ -182,15 +191,17 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     for cond in ("lighting", "obstacle", "affine"):
         rc = result(pert, f"{PAPER}:{cond}", n_p) if n_p else None
         ok = None if rc is None or nominal is None else rc["final_nmse_mean"] <= nominal["final_nmse_mean"] + TOL
+        note = _n_note(n_p, pert, f"{PAPER}:{cond}")
         rows.append(f"| perturbation: {cond} (5 modules) | converges to a level comparable to normal | "
-                    f"{pm(rc)} vs nominal {pm(nominal)}{_n_note(n_p)} | within +{TOL} of nominal | {verdict(ok)} |")
+                    f"{pm(rc)} vs nominal {pm(nominal)}{note} | within +{TOL} of nominal | {verdict(ok)} |")
     # payload
     n_w, p0 = top(pay, PAPER)
     p1 = result(pay, f"{PAPER}:payload", n_w) if n_w else None
     ok = None if p0 is None or p1 is None else (abs(p1["final_nmse_mean"] - p0["final_nmse_mean"]) <= TOL
                                                 and p1["final_nmse_std"] > p0["final_nmse_std"])
+    note = _n_note(n_w, pay, f"{PAPER}:payload")
     rows.append(f"| payload 500 g | mean final error comparable, larger spread across postures | "
-                f"{pm(p1)} vs {pm(p0)} without{_n_note(n_w)} | means within {TOL}, std larger | {verdict(ok)} |")
+                f"{pm(p1)} vs {pm(p0)} without{note} | means within {TOL}, std larger | {verdict(ok)} |")
     # mask loss
     without, with_ = finals_by_n(ml, "without_reconstruction"), finals_by_n(ml, "with_reconstruction")
     common = sorted(set(without) & set(with_))
@@ -213,7 +224,7 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
                 f"reported: the paper's controller is lower for {lower} of {len(common)} module counts | – |")
     # timings
     cap = timings.get("capture")
-    ours = f"grid {cap['grid_s'] / 60:.1f} min, poses {cap['poses_s'] / 60:.1f} min (sim)" if cap else "–"
+    ours = ", ".join(f"{k} {v}" for k, v in cap.items()) + " (sim)" if cap else "–"
     rows.append(f"| data capture | grid ≈ 25 min, poses ≈ 5 min (physical rig) | {ours} | "
                 f"reported, not compared (the sim does not settle in real time) | – |")
     train = timings.get("training") or {}
@@ -223,12 +234,22 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     return rows
 
 
+def _capture_minutes(summary: dict, name: str) -> str:
+    """The capture time of one set; a resumed capture is extrapolated from the samples it took."""
+    counts, seconds = summary.get(name, {}), float(summary[f"{name}_s"])
+    planned, captured = counts.get("planned"), counts.get("captured")
+    if planned is None or captured is None or captured == planned:
+        return f"{seconds / 60:.1f} min"
+    if captured == 0:
+        return "reused from an earlier capture (not timed)"
+    return f"≈{seconds / captured * planned / 60:.1f} min (extrapolated from {captured} new samples)"
+
+
 def load_timings(capture_summary: Path | None, learning_dir: Path | None) -> dict:
     out: dict = {}
     if capture_summary is not None and capture_summary.is_file():
         s = json.loads(capture_summary.read_text())
-        if "grid_s" in s and "poses_s" in s:
-            out["capture"] = {"grid_s": float(s["grid_s"]), "poses_s": float(s["poses_s"])}
+        out["capture"] = {name: _capture_minutes(s, name) for name in ("grid", "poses") if f"{name}_s" in s}
     if learning_dir is not None and learning_dir.is_dir():
         for p in sorted(learning_dir.glob("*.json")):
             data = json.loads(p.read_text())
