@@ -212,3 +212,60 @@ stages:
     metrics:
       - reports/learning/metrics.json:
           cache: false
+
+  evaluate:
+    # Runs one experiment of conf/exp on the simulated rig with the trained models (every run also goes to MLflow).
+    foreach: [structural, repeatability, ablation, perturbation, payload, mask_loss, baseline]
+    do:
+      cmd: python -m src.stages.evaluate --exp ${item} --out reports/experiments/${item}
+      deps:
+        - src/stages/evaluate.py
+        - src/control
+        - src/experiments
+        - src/perception
+        - src/learning/models.py
+        - conf/config.yaml
+        - conf/controller
+        - conf/exp/${item}.yaml
+        - models/module_segmenter.pt
+        - models/actuator_segmenter.pt
+        - models/controller_paper.pt
+        - models/controller_paper_noaug.pt
+        - models/reconstructor.pt
+      params:
+        - evaluate
+        - smoke.evaluate
+      outs:
+        - reports/experiments/${item}
+
+  report:
+    # Writes reports/summary.md: every experiment beside the paper's figures, with plots.
+    cmd: python -m src.stages.report --experiments reports/experiments --out reports/summary.md --figures reports/figures
+    deps:
+      - src/stages/report.py
+      - src/experiments/summary.py
+      - src/experiments/plots.py
+      - reports/experiments/structural
+      - reports/experiments/repeatability
+      - reports/experiments/ablation
+      - reports/experiments/perturbation
+      - reports/experiments/payload
+      - reports/experiments/mask_loss
+      - reports/experiments/baseline
+    outs:
+      - reports/summary.md:
+          cache: false
+      - reports/figures:
+          cache: false
+
+plots:
+  # normalized-MSE curves (mean and std over target postures) per experiment, variant and N
+  - reports/experiments/structural/curves:
+      x: step
+      y: nmse_mean
+  - reports/experiments/ablation/curves:
+      x: step
+      y: nmse_mean
+  - reports/experiments/mask_loss/curves:
+      x: step
+      y: nmse_mean

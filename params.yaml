@@ -146,6 +146,11 @@ learning_metrics:
   pairs: 2000              # held-out pairs per measurement
   seed: 0
 
+evaluate:                  # every experiment of conf/exp on the simulated rig (python -m src.stages.evaluate)
+  rig: sim
+  perception: null         # null: each controller variant's own (learned); oracle: the sim's ground truth
+  overrides: []            # Hydra overrides applied to every experiment, e.g. ["steps=12"]
+
 smoke:
   capture:
     grid_step_v: 2.5       # 3^3 = 27
@@ -183,3 +188,6 @@ smoke:
     eval_every: 2
   learning_metrics:
     pairs: 64
+  evaluate:
+    perception: oracle     # a 4-iteration segmenter finds no modules; the control code paths still run
+    overrides: ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]"]

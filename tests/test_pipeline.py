@@ -34,6 +34,15 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert {"segm_AP", "segm_AP50", "bbox_AP50"} <= set(metrics["module"]) <= set(metrics["actuator"]) | {"images"}
     assert set(metrics["actuator_mask_iou"]) == {"left", "center", "right"}
     assert set(metrics["module_count_accuracy_by_n"]) == {"1", "2", "3", "4", "5"}
+    # learning and experiments: every metrics file the issues ask for, and the summary against the paper
+    learning = json.loads((ws / "reports/learning/metrics.json").read_text())
+    assert {"controller_val_mae_volts", "controller_noaug_val_mae_volts_augmented_pairs"} <= set(learning)
+    assert set(learning["reconstructor_val_iou"]) == {"left", "center", "right"}
+    for exp in ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline"):
+        results = json.loads((ws / f"reports/experiments/{exp}/metrics.json").read_text())["results"]
+        for by_n in results.values():
+            assert {"final_nmse_mean", "final_nmse_std", "final_tip_error_mm_mean", "steps_to_90pct"} <= set(by_n["2"])
+    assert "| 5-module final error |" in (ws / "reports/summary.md").read_text()
     patches = json.loads((ws / "data/actuator_patches/summary.json").read_text())
     assert patches["written"] == 8 and len(list((ws / "data/coco/actuators").glob("*.json"))) == 2
     # a second repro finds everything up to date and does not capture again
