@@ -104,6 +104,23 @@ def _setup(cfg: dict, data: Path) -> tuple[MaskSet, np.ndarray, np.ndarray, dict
     return ms, train_idx, val_idx, meta
 
 
+def _save_resume(path: Path, model: nn.Module, meta: dict, opt: torch.optim.Optimizer, step: int,
+                 history: list, fingerprint: str) -> None:
+    save_checkpoint(path, model, meta, {"optimizer": opt.state_dict(), "step": step, "history": history,
+                                        "fingerprint": fingerprint})
+
+
+def _finish(out: Path, model: nn.Module, meta: dict, history: list, resume_path: Path | None, t0: float,
+            load_s: float, start: int, total: int) -> dict:
+    """Save the final checkpoint, drop the resume state, and report the run."""
+    elapsed = time.perf_counter() - t0
+    save_checkpoint(out, model, meta, {"history": history})
+    if resume_path:
+        resume_path.unlink(missing_ok=True)
+    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
+            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "meta": meta}
+
+
 def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
                      on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
     """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
@@ -149,15 +166,9 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
                 on_eval(record)
             model.train()
             if resume_path and step + 1 < total:
-                save_checkpoint(resume_path, model, meta, {"optimizer": opt.state_dict(), "step": step + 1,
-                                                           "history": history, "fingerprint": fingerprint})
-    elapsed = time.perf_counter() - t0
-    save_checkpoint(out, model, meta, {"history": history})
-    if resume_path:
-        resume_path.unlink(missing_ok=True)
-    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
-            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "train_pairs": int(len(train_idx)),
-            "val_pairs": int(len(val_idx)), "meta": meta}
+                _save_resume(resume_path, model, meta, opt, step + 1, history, fingerprint)
+    return _finish(out, model, meta, history, resume_path, t0, load_s, start, total) | {
+        "train_pairs": int(len(train_idx)), "val_pairs": int(len(val_idx))}
 
 
 @torch.no_grad()
@@ -252,14 +263,8 @@ def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_pat
             if on_eval:
                 on_eval(record)
             if resume_path and step + 1 < total:
-                save_checkpoint(resume_path, model, meta, {"optimizer": opt.state_dict(), "step": step + 1,
-                                                           "history": history, "fingerprint": fingerprint})
-    elapsed = time.perf_counter() - t0
-    save_checkpoint(out, model, meta, {"history": history})
-    if resume_path:
-        resume_path.unlink(missing_ok=True)
-    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
-            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "meta": meta}
+                _save_resume(resume_path, model, meta, opt, step + 1, history, fingerprint)
+    return _finish(out, model, meta, history, resume_path, t0, load_s, start, total)
 
 
 def reconstruction_scores(filler: MaskFiller, masks: np.ndarray, volts: np.ndarray) -> dict:
