@@ -63,8 +63,9 @@ def _pair(perception: FramePerception, cfg: dict, postures: dict, n: int) -> tup
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
+    thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
-                                 actuator_ckpt=MODELS / "actuator_segmenter.pt")
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh)
     predictor, predictor_src = _predictor(perception.patch.as_dict())
     filler, filler_src = _filler()
     worst = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench")

@@ -12,10 +12,12 @@ PERCEPTION_KINDS = ("learned", "oracle")
 
 
 class FramePerception:
-    """One `observe(frame)` for both kinds; `patch` is how module patches are cut."""
+    """One `observe(frame)` for both kinds; `patch` is how module patches are cut (oracle; the learned
+    chain takes it from the actuator checkpoint), `module_score_thresh` the learned chain's run-time
+    module detection threshold (None: the one recorded at training)."""
 
     def __init__(self, kind: str, *, module_ckpt: str | Path | None = None, actuator_ckpt: str | Path | None = None,
-                 patch: PatchConfig | None = None) -> None:
+                 patch: PatchConfig | None = None, module_score_thresh: float | None = None) -> None:
         if kind not in PERCEPTION_KINDS:
             raise ValueError(f"perception: {kind!r} is not one of {PERCEPTION_KINDS}")
         self.kind = kind
@@ -24,7 +26,7 @@ class FramePerception:
                 if path is None or not Path(path).is_file():
                     raise FileNotFoundError(f"{path}: {name} checkpoint not found (run `dvc repro`, or set "
                                             f"models_dir=...)")
-            self.learned = LearnedPerception(module_ckpt, actuator_ckpt)
+            self.learned = LearnedPerception(module_ckpt, actuator_ckpt, module_score_thresh=module_score_thresh)
             self.patch = self.learned.patch
         else:
             if patch is None:

@@ -27,8 +27,12 @@ def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict) -> Fra
     """Variants that perceive alike share one perception (the segmenters load once)."""
     key = (kind, str(models)) if kind == "learned" else (kind, patch)
     if key not in cache:
+        thresh = None
+        if kind == "learned":  # a run-time choice whose home is params.yaml `perception`
+            thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
-                                     actuator_ckpt=models / "actuator_segmenter.pt", patch=patch)
+                                     actuator_ckpt=models / "actuator_segmenter.pt", patch=patch,
+                                     module_score_thresh=thresh)
     return cache[key]
 
 
