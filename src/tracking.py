@@ -29,20 +29,20 @@ class Run:
     def __init__(self, client, run_id: str | None) -> None:
         self.client, self.run_id = client, run_id
 
-    def _safe(self, what: str, fn, *args, **kwargs) -> None:
-        if self.run_id is None:
-            return
+    def _safe(self, method: str, *args, **kwargs) -> None:
+        if self.run_id is None or self.client is None:
+            return  # tracking unavailable: results are in reports/ already
         try:
-            fn(self.run_id, *args, **kwargs)
+            getattr(self.client, method)(self.run_id, *args, **kwargs)
         except Exception as e:  # tracking must not break a stage whose results are already on disk
-            log.warning("MLflow %s failed: %s", what, e)
+            log.warning("MLflow %s failed: %s", method, e)
 
     def log_params(self, params: dict) -> None:
         from mlflow.entities import Param
 
         flat = [Param(k, str(v)[:6000]) for k, v in _flatten(params).items()]
         for i in range(0, len(flat), 100):
-            self._safe("log_params", self.client.log_batch, params=flat[i:i + 100])
+            self._safe("log_batch", params=flat[i:i + 100])
 
     def log_metrics(self, metrics: dict, step: int | None = None) -> None:
         self.log_history([{**metrics, "step": step or 0}])
@@ -55,14 +55,14 @@ class Run:
         metrics = [Metric(k, float(v), now, int(r.get(step_key, 0)))
                    for r in records for k, v in r.items() if k != step_key and isinstance(v, int | float)]
         for i in range(0, len(metrics), 1000):
-            self._safe("log_metrics", self.client.log_batch, metrics=metrics[i:i + 1000])
+            self._safe("log_batch", metrics=metrics[i:i + 1000])
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        self._safe("log_artifact", self.client.log_artifact, str(path), artifact_path)
+        self._safe("log_artifact", str(path), artifact_path)
 
     def set_tags(self, tags: dict) -> None:
         for k, v in tags.items():
-            self._safe("set_tag", self.client.set_tag, k, str(v))
+            self._safe("set_tag", k, str(v))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
