@@ -214,8 +214,8 @@ stages:
           cache: false
 
   evaluate:
-    # Runs one experiment of conf/exp on the simulated rig with the trained models (every run also goes to MLflow).
-    foreach: [structural, repeatability, ablation, perturbation, payload, mask_loss, baseline]
+    # Runs one experiment (conf/exp/<name>.yaml) on the simulated rig: step CSVs, curves, overlays, metrics, MLflow.
+    foreach: ${evaluate.experiments}
     do:
       cmd: python -m src.stages.evaluate --exp ${item} --out reports/experiments/${item}
       deps:
@@ -224,48 +224,53 @@ stages:
         - src/experiments
         - src/perception
         - src/learning/models.py
+        - src/rig
         - conf/config.yaml
-        - conf/controller
         - conf/exp/${item}.yaml
+        - conf/controller
+        - conf/rig
         - models/module_segmenter.pt
         - models/actuator_segmenter.pt
         - models/controller_paper.pt
         - models/controller_paper_noaug.pt
         - models/reconstructor.pt
       params:
+        - profile
         - evaluate
         - smoke.evaluate
+        - patches
+        - perception
       outs:
-        - reports/experiments/${item}
+        - reports/experiments/${item}/runs
+        - reports/experiments/${item}/targets
+        - reports/experiments/${item}/figures
+        - reports/experiments/${item}/steps.csv
+        - reports/experiments/${item}/config.yaml
+      metrics:
+        - reports/experiments/${item}/metrics.json:
+            cache: false
+      plots:
+        - reports/experiments/${item}/curves:
+            x: step
+            y: nmse_mean
+            cache: false
 
   report:
-    # Writes reports/summary.md: every experiment beside the paper's figures, with plots.
-    cmd: python -m src.stages.report --experiments reports/experiments --out reports/summary.md --figures reports/figures
+    # Puts every experiment beside the paper's figures (SPEC §5) in reports/summary.md, with plots.
+    cmd: >-
+      python -m src.stages.report --experiments reports/experiments --out reports/summary.md
+      --figures reports/figures --capture data/capture/summary.json --learning reports/learning
     deps:
       - src/stages/report.py
-      - src/experiments/summary.py
-      - src/experiments/plots.py
-      - reports/experiments/structural
-      - reports/experiments/repeatability
-      - reports/experiments/ablation
-      - reports/experiments/perturbation
-      - reports/experiments/payload
-      - reports/experiments/mask_loss
-      - reports/experiments/baseline
+      - src/experiments
+      - reports/experiments
+      - data/capture/summary.json
+      - reports/learning/controller_paper.json
+      - reports/learning/controller_paper_noaug.json
+      - reports/learning/reconstructor.json
     outs:
       - reports/summary.md:
           cache: false
-      - reports/figures:
+    plots:
+      - reports/figures:   # the summary's figures (PNG), shown by `dvc plots show` beside the curves
           cache: false
-
-plots:
-  # normalized-MSE curves (mean and std over target postures) per experiment, variant and N
-  - reports/experiments/structural/curves:
-      x: step
-      y: nmse_mean
-  - reports/experiments/ablation/curves:
-      x: step
-      y: nmse_mean
-  - reports/experiments/mask_loss/curves:
-      x: step
-      y: nmse_mean

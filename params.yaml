@@ -146,8 +146,9 @@ learning_metrics:
   pairs: 2000              # held-out pairs per measurement
   seed: 0
 
-evaluate:                  # every experiment of conf/exp on the simulated rig (python -m src.stages.evaluate)
+evaluate:                  # every experiment on the simulated rig (step budget: conf/config.yaml `steps`)
   rig: sim
+  experiments: [structural, repeatability, ablation, perturbation, payload, mask_loss, baseline]
   perception: null         # null: each controller variant's own (learned); oracle: the sim's ground truth
   overrides: []            # Hydra overrides applied to every experiment, e.g. ["steps=12"]
 
