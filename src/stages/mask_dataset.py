@@ -24,6 +24,7 @@ from src.config import load_params
 from src.data import atomic
 from src.data.capture import read_manifest
 from src.learning.maskset import MaskSet, save_maskset
+from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
 from src.perception.pipeline import LearnedPerception, OraclePerception
 
@@ -51,7 +52,7 @@ def build(grid: Path, models: Path, source: str, patches: dict) -> tuple[MaskSet
             obs = perception.observe(image)
         if obs.n_modules != 1 or not obs.found[0].all():
             why = f"{obs.n_modules} modules detected" if obs.n_modules != 1 else \
-                f"missing {[c for c, f in zip(('left', 'center', 'right'), obs.found[0], strict=True) if not f]}"
+                f"missing {channel_names(obs.found[0])}"
             unformed.append({"id": rec["id"], "why": why})
             continue
         masks.append(obs.masks[0])
