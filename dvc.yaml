@@ -16,10 +16,28 @@ stages:
       - data/capture:
           persist: true   # kept across a killed run so the rerun resumes
 
+  capture_side:
+    # Captures the same grid and poses through the side camera (same voltages and seeds), for ours_2view.
+    cmd: python -m src.stages.capture_side --out data/capture_side
+    deps:
+      - src/stages/capture_side.py
+      - src/data
+      - src/rig
+      - conf/rig
+    params:
+      - profile
+      - capture
+      - smoke.capture
+      - capture_side
+    outs:
+      - data/capture_side:
+          persist: true   # kept across a killed run so the rerun resumes
+
   coco:
     # Converts LabelMe annotations into COCO train/val files for a segmenter.
     foreach:
       modules: {input: data/capture/poses}
+      side_modules: {input: data/capture_side/poses}
       heldout_modules: {input: data/capture/heldout}
       actuators: {input: data/actuator_patches/patches}
       heldout_actuators: {input: data/actuator_patches_heldout/patches}
@@ -54,6 +72,30 @@ stages:
           cache: false
     plots:
       - reports/segmenters/module_segmenter_loss.csv:
+          x: step
+          y: loss
+          cache: false
+
+  module_segmenter_side:
+    # Trains the same module segmenter on the side camera's pose images (ours_2view).
+    cmd: >-
+      python -m src.stages.train_segmenter --name module_segmenter_side --coco data/coco/side_modules
+      --out models/module_segmenter_side.pt --report reports/segmenters
+    deps:
+      - src/stages/train_segmenter.py
+      - src/perception/segmenter.py
+      - src/perception/train.py
+      - data/coco/side_modules
+    params:
+      - module_segmenter_side
+      - smoke.module_segmenter_side
+    outs:
+      - models/module_segmenter_side.pt
+    metrics:
+      - reports/segmenters/module_segmenter_side.json:
+          cache: false
+    plots:
+      - reports/segmenters/module_segmenter_side_loss.csv:
           x: step
           y: loss
           cache: false
@@ -143,23 +185,92 @@ stages:
       - reports/learning/mask_dataset.json:
           cache: false
 
+  mask_dataset_ours:
+    # The same grid pairs drawn in canonical module frames (level base, fixed scale, neighbours suppressed).
+    cmd: >-
+      python -m src.stages.mask_dataset --section mask_dataset_ours --grid data/capture/grid --models models
+      --out data/learning/base_ours.npz --report reports/learning/mask_dataset_ours.json
+    deps:
+      - src/stages/mask_dataset.py
+      - src/learning/maskset.py
+      - src/perception
+      - models/module_segmenter.pt
+      - models/actuator_segmenter.pt
+      - data/capture/grid
+    params:
+      - mask_dataset_ours
+      - smoke.mask_dataset_ours
+      - patches
+    outs:
+      - data/learning/base_ours.npz
+    metrics:
+      - reports/learning/mask_dataset_ours.json:
+          cache: false
+
+  side_channel:
+    # Adds the side view's module silhouette, in the same canonical frame, as a 4th channel of every pair.
+    cmd: >-
+      python -m src.stages.side_channel --base data/learning/base_ours.npz --side data/capture_side/grid
+      --models models --out data/learning/base_2view.npz --report reports/learning/side_channel.json
+    deps:
+      - src/stages/side_channel.py
+      - src/perception
+      - src/learning/maskset.py
+      - models/module_segmenter_side.pt
+      - data/learning/base_ours.npz
+      - data/capture_side/grid
+    params:
+      - side_channel
+      - smoke.side_channel
+    outs:
+      - data/learning/base_2view.npz
+    metrics:
+      - reports/learning/side_channel.json:
+          cache: false
+
   augment:
     # Copies every pair with random rotations and translations (ranges measured on the chain); factor 1 for the ablation.
     foreach:
-      augment: {out: data/learning/augmented.npz}
-      augment_none: {out: data/learning/noaug.npz}
+      augment: {base: data/learning/base.npz, out: data/learning/augmented.npz}
+      augment_none: {base: data/learning/base.npz, out: data/learning/noaug.npz}
     do:
       cmd: >-
-        python -m src.stages.augment --section ${key} --base data/learning/base.npz --poses data/capture/poses
+        python -m src.stages.augment --section ${key} --base ${item.base} --poses data/capture/poses
         --out ${item.out} --report reports/learning/${key}.json
       deps:
         - src/stages/augment.py
         - src/learning/augment.py
-        - data/learning/base.npz
+        - ${item.base}
         - data/capture/poses
       params:
         - ${key}
         - smoke.${key}
+      outs:
+        - ${item.out}
+      metrics:
+        - reports/learning/${key}.json:
+            cache: false
+
+  augment_canonical:
+    # The same stage for canonical-frame sets: ranges measured in that frame, base lines from the learned segmenter.
+    foreach:
+      augment_ours: {base: data/learning/base_ours.npz, out: data/learning/augmented_ours.npz}
+      augment_2view: {base: data/learning/base_2view.npz, out: data/learning/augmented_2view.npz}
+    do:
+      cmd: >-
+        python -m src.stages.augment --section ${key} --base ${item.base} --poses data/capture/poses
+        --module-segmenter models/module_segmenter.pt --out ${item.out} --report reports/learning/${key}.json
+      deps:
+        - src/stages/augment.py
+        - src/learning/augment.py
+        - src/perception
+        - models/module_segmenter.pt
+        - ${item.base}
+        - data/capture/poses
+      params:
+        - ${key}
+        - smoke.${key}
+        - perception
       outs:
         - ${item.out}
       metrics:
@@ -171,6 +282,8 @@ stages:
     foreach:
       controller_paper: {data: data/learning/augmented.npz, y: val_mae_volts}
       controller_paper_noaug: {data: data/learning/noaug.npz, y: val_mae_volts}
+      controller_ours: {data: data/learning/augmented_ours.npz, y: val_mae_volts}
+      controller_ours_2view: {data: data/learning/augmented_2view.npz, y: val_mae_volts}
       reconstructor: {data: data/learning/augmented.npz, y: val_iou_center}
     do:
       cmd: >-
@@ -203,14 +316,46 @@ stages:
       - src/learning
       - models/controller_paper.pt
       - models/controller_paper_noaug.pt
+      - models/controller_ours.pt
+      - models/controller_ours_2view.pt
       - models/reconstructor.pt
       - data/learning/augmented.npz
       - data/learning/noaug.npz
+      - data/learning/base_ours.npz
+      - data/learning/augmented_ours.npz
+      - data/learning/base_2view.npz
+      - data/learning/augmented_2view.npz
     params:
       - learning_metrics
       - smoke.learning_metrics
     metrics:
       - reports/learning/metrics.json:
+          cache: false
+
+  context_gap:
+    # Shows one module state as a single module and inside a chain: does each controller ask the same of both?
+    cmd: python -m src.stages.context_gap --models models --out reports/learning/context_gap.json
+    deps:
+      - src/stages/context_gap.py
+      - src/control
+      - src/perception
+      - src/learning/models.py
+      - src/rig
+      - conf/rig
+      - models/module_segmenter.pt
+      - models/actuator_segmenter.pt
+      - models/controller_paper.pt
+      - models/controller_ours.pt
+      - models/reconstructor.pt
+    params:
+      - context_gap
+      - smoke.context_gap
+      - perception
+    outs:
+      - reports/learning/context_gap_pairs.json:
+          cache: false
+    metrics:
+      - reports/learning/context_gap.json:
           cache: false
 
   evaluate:
@@ -233,6 +378,9 @@ stages:
         - models/actuator_segmenter.pt
         - models/controller_paper.pt
         - models/controller_paper_noaug.pt
+        - models/controller_ours.pt
+        - models/controller_ours_2view.pt
+        - models/module_segmenter_side.pt
         - models/reconstructor.pt
       params:
         - profile
@@ -267,6 +415,8 @@ stages:
       - data/capture/summary.json
       - reports/learning/controller_paper.json
       - reports/learning/controller_paper_noaug.json
+      - reports/learning/controller_ours.json
+      - reports/learning/controller_ours_2view.json
       - reports/learning/reconstructor.json
     outs:
       - reports/summary.md:

@@ -14,11 +14,19 @@ capture:
   heldout_per_n: 20        # fresh poses with their own seed, for evaluation only
   heldout_seed: 1
 
-coco_modules:              # LabelMe -> COCO for the module segmenter
+capture_side:              # the grid and poses again through the side camera (ours_2view); plans from `capture`
+  rig_overrides: ["camera.side_view=true"]
+  view: side
+  sets: [grid, poses]
+
+coco_modules: &coco_modules  # LabelMe -> COCO for the module segmenter
   labels: [module]
   ignore: [left, center, right]   # muscle polygons in the same files, used by the actuator set
   val_fraction: 0.2
   seed: 0
+
+coco_side_modules:         # the side view's pose captures, for the side module segmenter
+  <<: *coco_modules
 
 coco_heldout_modules:      # the held-out poses, all for evaluation
   labels: [module]
@@ -43,7 +51,7 @@ patches:                   # module extractor: how a module box becomes a patch
   margin: 0.15             # square window = longest box side x (1 + 2 x margin)
   feather: 0.12            # border blend ramp, fraction of the patch side
 
-module_segmenter:
+module_segmenter: &module_segmenter
   arch: resnet18_fpn_slim  # or resnet50_fpn (COCO weights from coco_weights / the torch cache if present)
   coco_weights: null
   classes: [module]
@@ -59,6 +67,9 @@ module_segmenter:
   lr: 0.001
   checkpoint_every: 50
   seed: 0
+
+module_segmenter_side:     # the same segmenter for the side camera (ours_2view), on its pose captures
+  <<: *module_segmenter
 
 perception:                # run-time choices of the learned perception chain
   module_score_thresh: 0.7 # module detections kept (real modules score >= 0.97; stray half-module
@@ -109,6 +120,28 @@ augment_none:              # the ablation's data set: the same stage, factor 1
   scale: null
   seed: 0
 
+mask_dataset_ours:         # the same pairs in canonical module frames (src/perception/frames.py)
+  source: learned
+  frame:
+    kind: canonical
+    window_frac: 0.18      # fixed scale: window side = 0.18 x image height (a rest module spans ~0.7 of it)
+    base_y: 0.12           # the base point sits 12 % of the side below the patch top
+    band_frac: 0.05        # the base line is fitted to this band of the module's mask (of the window)
+    keep_dilate_frac: 0.03 # neighbours suppressed outside the module's own instance mask grown by this
+
+augment_ours: &augment_ours  # canonical frames: rotation = base-line error, scale = depth size spread
+  factor: 20
+  rotation_deg: auto
+  translate_frac: auto
+  scale: auto
+  seed: 0
+
+side_channel:              # the side view's module silhouette as a 4th mask channel (ours_2view)
+  source: learned          # learned: the side module segmenter; oracle: the side view's label map
+
+augment_2view:             # as augment_ours; one transform for all four channels
+  <<: *augment_ours
+
 controller_paper: &controller_paper   # the paper's voltage predictor, trained on the augmented set
   kind: controller
   variant: paper
@@ -131,6 +164,19 @@ controller_paper_noaug:    # the ablation: same network and budget, no augmentat
   <<: *controller_paper
   variant: paper_noaug
 
+controller_ours: &controller_ours  # same network and budget; canonical frames, near pairs, delta prediction
+  <<: *controller_paper
+  variant: ours
+  pairs: near+random
+  near_fraction: 0.5       # half the pairs: partner within near_radius_v of the anchor on every muscle
+  near_radius_v: 1.0
+  predicts: delta          # partner - anchor
+  gain: 1.0                # the delta is where to go from here: K = 1 (checked stable in the sim)
+
+controller_ours_2view:     # ours with the side view's silhouettes (11 input channels)
+  <<: *controller_ours
+  variant: ours_2view
+
 reconstructor:             # three light U-Nets, one per missing channel, on the augmented set
   kind: reconstructor
   arch: {base: 8}          # 8-16-32 channels: ≈0.5 s per step of all three on 2 CPU cores at batch 16
@@ -140,6 +186,14 @@ reconstructor:             # three light U-Nets, one per missing channel, on the
   eval_every: 100
   val_fraction: 0.1
   split_seed: 0
+  seed: 0
+
+context_gap:               # chain module vs single module at equal voltages, per controller (sim, learned)
+  variants: [paper, ours]
+  pairs: 40
+  chain_modules: 3
+  position: 2              # the middle module: neighbours above and below
+  perception: null         # null: learned; oracle: ground truth
   seed: 0
 
 learning_metrics:
@@ -157,10 +211,11 @@ smoke:
     grid_step_v: 2.5       # 3^3 = 27
     poses_per_n: 2
     heldout_per_n: 1
-  module_segmenter:
+  module_segmenter: &smoke_segmenter
     iterations: 4
     warmup: 1
     checkpoint_every: 2
+  module_segmenter_side: *smoke_segmenter
   actuator_patches:
     multi_module: 6
     single_module: 2
@@ -177,18 +232,31 @@ smoke:
     factor: 3
   augment_none:
     factor: 1
+  mask_dataset_ours:
+    source: oracle
+  augment_ours:
+    factor: 3
+  side_channel:
+    source: oracle
+  augment_2view:
+    factor: 3
   controller_paper: &smoke_controller
     iterations: 6
     batch_size: 16
     warmup: 2
     eval_every: 3
   controller_paper_noaug: *smoke_controller
+  controller_ours: *smoke_controller
+  controller_ours_2view: *smoke_controller
   reconstructor:
     iterations: 4
     batch_size: 8
     eval_every: 2
   learning_metrics:
     pairs: 64
+  context_gap:
+    pairs: 2
+    perception: oracle
   evaluate:
     perception: oracle     # a 4-iteration segmenter finds no modules; the control code paths still run
     overrides: ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]"]

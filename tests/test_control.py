@@ -158,3 +158,27 @@ def test_ibvs_baseline_reaches_a_one_module_target(clean_cfg):
     tip0, tip = (np.linalg.norm(f.tip_mm - target.tip_mm) for f in (first, last))
     assert nmse < 0.6 and tip < 0.7 * tip0, (nmse, tip0, tip)
     assert max(float(v.max()) for v in rig.sent) <= 5.0
+
+
+def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp_path, clean_cfg):
+    from src.config import deep_merge
+    from src.perception.frames import FrameConfig
+    from src.rig import labels as L
+
+    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours_2view"))
+    with pytest.raises(ValueError, match="canonical frame"):
+        WholeBodyController(ORACLE, predictor)  # box patches for a canonical-frame network
+    frame = FrameConfig.from_dict(predictor.meta["frame"])
+    with pytest.raises(ValueError, match="side module segmenter"):
+        WholeBodyController(FramePerception("oracle", patch=PatchConfig.from_dict(PATCH), frame=frame), predictor)
+    ctl = WholeBodyController(FramePerception("oracle", patch=PatchConfig.from_dict(PATCH), frame=frame,
+                                              side_frame=frame), predictor)
+    with SimRig(deep_merge(clean_cfg, {"camera": {"side_view": True}}), 2) as rig:
+        ctl.set_target(rig.step([[0, 4, 0]] * 2), 2)
+        assert ctl.target_masks.shape[1] == 4 and ctl.target_masks[:, 3].reshape(2, -1).any(1).all()
+        current = rig.step([[0, 0, 0]] * 2)
+        out = ctl.step(current, np.zeros((2, 3)))
+        assert not out.skipped and np.allclose(out.v_hat, 1.0)  # delta prediction: v + 1 V
+        current.view_labels["side"][L.module_mask(current.view_labels["side"], 1)] = 0
+        out = ctl.step(current, np.full((2, 3), 2.0))
+        assert out.skipped and "side view shows 1" in out.reason and np.all(out.volts == 2.0)

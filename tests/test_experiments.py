@@ -65,7 +65,8 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     assert len(set(first.values())) == 4  # each condition shows the robot differently at the same voltages
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
     filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
-    assert filled == {"with_reconstruction": 2, "without_reconstruction": 0}  # one channel per module, N = 2
+    assert filled == {"with_reconstruction": 2, "without_reconstruction": 0,  # one channel per module, N = 2
+                      "ours_with_reconstruction": 2, "ours_without_reconstruction": 0}
     base = json.loads((smoke_suite["experiments"] / "baseline" / "metrics.json").read_text())
     assert base["probe_captures"] == {"ibvs_broyden": 6}
 
@@ -75,13 +76,16 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     text = build_summary(smoke_suite["experiments"], md, tmp_path / "figures")
     for row in ("5-module final error", "5-module twisted, 5 trials", "convergence", "augmentation ablation",
                 "perturbation: lighting", "perturbation: obstacle", "perturbation: affine", "payload 500 g",
-                "mask loss", "data capture", "training"):
+                "mask loss", "data capture", "training", "N = 1 final NMSE", "N ≥ 2: ours below paper",
+                "repeatability (N=2, twisted)", "lighting (N=2"):
         assert f"| {row}" in text
     for heading in ("Structural", "Repeatability", "Augmentation ablation", "Visual perturbations", "Payload",
                     "Mask loss", "Baseline"):
         assert f"## {heading}" in text
     assert "*Not run.*" not in text
-    for name in ("structural_nmse", "structural_overlays", "ablation_final", "perturbation_overlays",
+    assert "## Ours against the paper's method" in text and "Per-module breakdown" in text
+    for name in ("structural_nmse_ours", "structural_nmse_paper", "structural_overlays_ours", "ablation_final",
+                 "perturbation_overlays",
                  "payload_nmse", "mask_loss_nmse", "baseline_final"):
         assert f"(figures/{name}.png)" in text and (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000
     assert "N=2: no 5-module runs" in text  # the smoke profile says so instead of claiming the 5-module figure
@@ -256,3 +260,14 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
         native = sim.step(volts)
     assert np.abs(soft.image.astype(int) - native.image).mean() < 0.5
     assert (soft.labels == native.labels).mean() > 0.999
+
+
+def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_module():
+    from src.experiments.metrics import module_volt_errors, tip_error_split_mm
+
+    target = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -100.0]])
+    actual = np.array([[0.0, 0.0, 0.0], [3.0, 12.0, -104.0]])  # the camera looks along +y
+    plane, depth = tip_error_split_mm(target, actual)
+    assert plane == pytest.approx(5.0) and depth == pytest.approx(12.0)
+    assert module_volt_errors("1.0;2.0;3.0;0.0;0.0;0.0", "1.0;2.0;4.0;3.0;3.0;3.0") == [pytest.approx(1 / 3), 3.0]
+    assert module_volt_errors("", "1;2;3") is None

@@ -28,26 +28,36 @@ ARCH = {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.0}  # the real netwo
 
 
 def controller_meta(variant: str = "paper", gain: float = 0.5) -> dict:
-    return {"kind": "controller", "variant": variant, "arch": ARCH, "patch": PATCH, "v_max": 5.0, "gain": gain,
+    meta = {"kind": "controller", "variant": variant, "arch": ARCH, "patch": PATCH, "v_max": 5.0, "gain": gain,
             "predicts": "absolute", "channel_order": list(MUSCLES)}
+    if variant.startswith("ours"):  # canonical module frames and delta prediction, as params.yaml trains it
+        frame = dict(load_params("mask_dataset_ours", ROOT / "params.yaml")["frame"])
+        meta |= {"predicts": "delta", "gain": 1.0, "frame": frame}
+    if variant == "ours_2view":  # plus the side view's silhouette channel
+        meta |= {"mask_channels": 4, "views": ["front", "side"], "side_frame": frame}
+    return meta
 
 
 def write_constant_controller(path: Path, v_hat: list[float] | float, variant: str = "paper",
                               gain: float = 0.5) -> Path:
     """A real VoltagePredictor whose output is fixed: last layer weights 0, bias v_hat / V_max."""
     torch.manual_seed(0)
-    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
+    meta = controller_meta(variant, gain)
+    model = VoltagePredictor(2 * meta.get("mask_channels", 3) + 3, tuple(ARCH["channels"]), ARCH["hidden"],
+                             ARCH["dropout"])
     with torch.no_grad():
         model.head[-1].weight.zero_()
         model.head[-1].bias.copy_(torch.as_tensor(v_hat, dtype=torch.float32).expand(3) / 5.0)
-    save_checkpoint(path, model, controller_meta(variant, gain))
+    save_checkpoint(path, model, meta)
     return path
 
 
 def write_random_controller(path: Path, variant: str = "paper", seed: int = 0) -> Path:
     torch.manual_seed(seed)
-    model = VoltagePredictor(9, tuple(ARCH["channels"]), ARCH["hidden"], ARCH["dropout"])
-    save_checkpoint(path, model, controller_meta(variant))
+    meta = controller_meta(variant)
+    model = VoltagePredictor(2 * meta.get("mask_channels", 3) + 3, tuple(ARCH["channels"]), ARCH["hidden"],
+                             ARCH["dropout"])
+    save_checkpoint(path, model, meta)
     return path
 
 
@@ -71,6 +81,7 @@ def write_untrained_segmenters(models: Path) -> None:
         cfg["image_mean"], cfg["image_std"] = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
     torch.manual_seed(0)
     save_segmenter(models / "module_segmenter.pt", build_segmenter(module_cfg, initialize=False), module_cfg)
+    save_segmenter(models / "module_segmenter_side.pt", build_segmenter(module_cfg, initialize=False), module_cfg)
     save_segmenter(models / "actuator_segmenter.pt", build_segmenter(actuator_cfg, initialize=False), actuator_cfg)
 
 
@@ -81,6 +92,8 @@ def tiny_models(tmp_path_factory) -> Path:
     models = tmp_path_factory.mktemp("models")
     write_random_controller(models / "controller_paper.pt", "paper", seed=1)
     write_random_controller(models / "controller_paper_noaug.pt", "paper_noaug", seed=2)
+    write_random_controller(models / "controller_ours.pt", "ours", seed=3)
+    write_random_controller(models / "controller_ours_2view.pt", "ours_2view", seed=4)
     write_reconstructor(models / "reconstructor.pt")
     write_untrained_segmenters(models)
     return models
@@ -148,3 +161,4 @@ def smoke_suite(tiny_models, tmp_path_factory) -> dict:
         else:
             os.environ["MLFLOW_TRACKING_URI"] = old_uri
     return {"root": root, "experiments": root / "experiments", "db": db, "params": params}
+

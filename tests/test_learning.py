@@ -19,10 +19,12 @@ from src.learning.models import (
     save_checkpoint,
 )
 from src.learning.train import (
+    PairSampler,
     bce_dice_loss,
     controller_batch,
     dice_loss,
     evaluate_controller,
+    sample_pairs,
     split_by_base,
     train_controller,
     train_reconstructor,
@@ -206,3 +208,31 @@ def test_reconstructor_trains_and_fills_only_single_missing_channels(tmp_path):
     assert filled.tolist() == [[True, False, False], [False, False, False], [False, False, False]]
     assert np.array_equal(masks[1], ms.masks[1]) and np.array_equal(masks[2], ms.masks[2])
     assert isinstance(filler.model, Reconstructor)
+
+
+def test_near_pairs_stay_within_the_radius_and_random_pairs_match_the_papers():
+    ms = synthetic_set(200)
+    idx = np.arange(150)
+    rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
+    assert all(np.array_equal(a, b) for a, b in zip(PairSampler(idx, ms.volts, ms.base)(rng_a, 64),
+                                                      sample_pairs(rng_b, idx, 64), strict=True))
+    anchors, partners = PairSampler(idx, ms.volts, ms.base, near_fraction=1.0, near_radius_v=1.0)(
+        np.random.default_rng(0), 500)
+    assert set(partners) <= set(idx)
+    assert np.abs(ms.volts[anchors] - ms.volts[partners]).max() <= 1.0 + 1e-6
+    _, mixed = PairSampler(idx, ms.volts, ms.base, near_fraction=0.5)(np.random.default_rng(0), 500)
+    far = np.abs(ms.volts[anchors] - ms.volts[mixed]).max(1) > 1.0
+    assert 0.2 < far.mean() < 0.5  # about half the pairs random, most of those far
+    with pytest.raises(ValueError, match="near_fraction"):
+        PairSampler(idx, ms.volts, ms.base, near_fraction=1.5)
+
+
+def test_delta_controller_carries_its_frame_and_near_pairs(tmp_path):
+    ms = synthetic_set()
+    ms.meta["frame"] = {"kind": "canonical", "window_frac": 0.2, "image_height": 480}
+    save_maskset(tmp_path / "s.npz", ms)
+    cfg = _cfg() | {"variant": "ours", "predicts": "delta", "near_fraction": 0.5, "near_radius_v": 1.0, "gain": 1.0}
+    train_controller(cfg, tmp_path / "s.npz", tmp_path / "c.pt")
+    ctrl = Controller.load(tmp_path / "c.pt")
+    assert ctrl.meta["frame"]["kind"] == "canonical" and ctrl.meta["near_pairs"]["fraction"] == 0.5
+    assert ctrl.meta["predicts"] == "delta" and ctrl.gain == 1.0

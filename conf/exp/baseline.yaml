@@ -2,6 +2,7 @@
 # the paper's controller: same targets, same rig, same number of control steps. The baseline also
 # spends 3N probe captures before its first step (reported).
 defaults:
+  - /controller@variants.ours: ours
   - /controller@variants.paper: paper
   - /controller@variants.ibvs_broyden: ibvs_broyden
   - _self_

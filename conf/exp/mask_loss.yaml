@@ -3,6 +3,8 @@
 defaults:
   - /controller@variants.without_reconstruction: paper
   - /controller@variants.with_reconstruction: paper
+  - /controller@variants.ours_without_reconstruction: ours
+  - /controller@variants.ours_with_reconstruction: ours
   - _self_
 
 name: mask_loss
@@ -16,3 +18,5 @@ mask_drop: {channel: left}
 variants:
   without_reconstruction: {reconstruct: false}
   with_reconstruction: {reconstruct: true}
+  ours_without_reconstruction: {reconstruct: false}
+  ours_with_reconstruction: {reconstruct: true}

@@ -1,6 +1,7 @@
 # Payload (paper Fig. 7): 0.5 kg hung from the tip of the 5-module robot while controlling toward
 # targets captured without it; `nominal` is the reference.
 defaults:
+  - /controller@variants.ours: ours
   - /controller@variants.paper: paper
   - _self_
 

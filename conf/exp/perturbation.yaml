@@ -3,6 +3,7 @@
 # On rig=hardware each condition's `instructions` are shown and the run waits for Enter;
 # scene.feedback_affine is applied to the camera image in software there.
 defaults:
+  - /controller@variants.ours: ours
   - /controller@variants.paper: paper
   - _self_
 

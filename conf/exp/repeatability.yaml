@@ -1,6 +1,7 @@
 # Trial-to-trial repeatability (paper: 5 modules, twisted, 5 trials, final normalized MSE 0.33 ± 0.01).
 # Trials share the target image and differ in the sensor-noise stream.
 defaults:
+  - /controller@variants.ours: ours
   - /controller@variants.paper: paper
   - _self_
 

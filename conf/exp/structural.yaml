@@ -1,6 +1,8 @@
 # Structural reconfiguration (paper Fig. 5a-b): the controller trained on one module drives robots
 # of 1..5 modules toward five target postures each.
 defaults:
+  - /controller@variants.ours: ours
+  - /controller@variants.ours_2view: ours_2view
   - /controller@variants.paper: paper
   - _self_
 

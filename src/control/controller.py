@@ -16,6 +16,7 @@ import numpy as np
 
 from src.control.perception import FramePerception
 from src.learning.models import Controller, MaskFiller, control_update
+from src.perception.frames import FrameConfig
 from src.perception.pipeline import Observation
 from src.rig.base import MUSCLES, Frame, Rig
 
@@ -107,9 +108,27 @@ class WholeBodyController(VisualController):
             raise ValueError(f"drop_channel must be 0..2 ({'/'.join(MUSCLES)}), got {drop_channel!r}")
         super().__init__(perception, v_max, name)
         self.predictor, self.filler, self.drop_channel = predictor, filler, drop_channel
+        self.frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # the frame it was trained in
+        if perception.frame != self.frame:
+            raise ValueError(f"controller {name!r}: trained on masks in the {self.frame.kind} frame "
+                             f"({self.frame.as_dict()}), its perception cuts {perception.frame.as_dict()}")
+        self.two_views = "side_frame" in predictor.meta  # the side view's module silhouettes: a 4th channel
+        if self.two_views and not perception.uses_side:
+            raise ValueError(f"controller {name!r} was trained with a side view: its perception needs the side "
+                             "module segmenter")
+        self.target_masks: np.ndarray | None = None
         self.gain = predictor.gain if gain is None else float(gain)
         if not 0.0 < self.gain <= 1.0:
             raise ValueError(f"controller {name!r}: gain K = {self.gain} is outside (0, 1]")
+
+    def _on_target(self, obs: Observation) -> None:
+        masks = obs.masks
+        if self.two_views:
+            if len(obs.side_masks) != obs.n_modules:
+                raise TargetError(f"target image: the side view shows {len(obs.side_masks)} modules, the "
+                                  f"front view {obs.n_modules}")
+            masks = np.concatenate([masks, obs.side_masks], 1)
+        self.target_masks = masks
 
     def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
         volts = np.asarray(volts, float)
@@ -127,7 +146,14 @@ class WholeBodyController(VisualController):
             masks, filled = self.filler.fill(masks, found, volts)
         reconstruct_ms = _ms(t0)
         t0 = time.perf_counter()
-        v_hat = self.predictor.estimate(masks, self.target.masks, volts)  # all modules in one batch
+        if self.two_views:
+            if len(obs.side_masks) != obs.n_modules:
+                return StepResult(volts.copy(), skipped=True, n_detected=obs.n_modules,
+                                  reason=f"the side view shows {len(obs.side_masks)} modules, the front view "
+                                         f"{obs.n_modules}", timing_ms={"perception_ms": perception_ms,
+                                                                        "compute_ms": perception_ms})
+            masks = np.concatenate([masks, obs.side_masks], 1)
+        v_hat = self.predictor.estimate(masks, self.target_masks, volts)  # all modules in one batch
         new = control_update(volts, v_hat, self.gain, self.v_max)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,

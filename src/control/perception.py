@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from src.perception.extractor import PatchConfig
-from src.perception.pipeline import LearnedPerception, Observation, OraclePerception
+from src.perception.frames import FrameConfig, silhouettes
+from src.perception.pipeline import LearnedPerception, ModuleDetector, Observation, OraclePerception, gt_module_masks
 from src.rig.base import Frame
 
 PERCEPTION_KINDS = ("learned", "oracle")
@@ -14,13 +17,19 @@ PERCEPTION_KINDS = ("learned", "oracle")
 class FramePerception:
     """One `observe(frame)` for both kinds; `patch` is how module patches are cut (oracle; the learned
     chain takes it from the actuator checkpoint), `module_score_thresh` the learned chain's run-time
-    module detection threshold (None: the one recorded at training)."""
+    module detection threshold (None: the one recorded at training). `side_frame` adds each module's
+    silhouette in the side view, cut in that canonical frame (`Observation.side_masks`): learned, from
+    its own module segmenter `side_module_ckpt`; oracle, from the side view's label map. `frame` is the
+    patch frame the masks are cut in (src/perception/frames.py; default: the paper's box windows)."""
 
     def __init__(self, kind: str, *, module_ckpt: str | Path | None = None, actuator_ckpt: str | Path | None = None,
-                 patch: PatchConfig | None = None, module_score_thresh: float | None = None) -> None:
+                 patch: PatchConfig | None = None, module_score_thresh: float | None = None,
+                 side_frame: FrameConfig | None = None, side_module_ckpt: str | Path | None = None,
+                 frame: FrameConfig | None = None) -> None:
         if kind not in PERCEPTION_KINDS:
             raise ValueError(f"perception: {kind!r} is not one of {PERCEPTION_KINDS}")
         self.kind = kind
+        self.frame = frame or FrameConfig()  # the frame patches and masks are cut in (box: the paper's)
         if kind == "learned":
             for name, path in (("module segmenter", module_ckpt), ("actuator segmenter", actuator_ckpt)):
                 if path is None or not Path(path).is_file():
@@ -33,11 +42,36 @@ class FramePerception:
                 raise ValueError("oracle perception needs a patch config")
             self.oracle = OraclePerception(patch)
             self.patch = patch
+        self.side: ModuleDetector | None = None
+        self.side_frame = side_frame
+        self.uses_side = side_frame is not None
+        if self.uses_side and kind == "learned":
+            if side_module_ckpt is None or not Path(side_module_ckpt).is_file():
+                raise FileNotFoundError(f"{side_module_ckpt}: side module segmenter checkpoint not found (run "
+                                        "`dvc repro`)")
+            self.side = ModuleDetector(side_module_ckpt, self.learned.device, module_score_thresh)
 
     def observe(self, frame: Frame) -> Observation:
+        obs = self._observe_front(frame)
+        if self.uses_side:
+            side = self._side_module_masks(frame)
+            obs.side_masks = silhouettes(side, self.side_frame, self.patch.size, frame.views["side"])
+        return obs
+
+    def _observe_front(self, frame: Frame) -> Observation:
         if self.kind == "learned":
-            return self.learned.observe(frame.image)
+            return self.learned.observe(frame.image, self.frame)
         if frame.labels is None:
             raise ValueError("perception=oracle needs ground-truth labels with every image: the sim gives them; "
                              "a target image from a file needs target.labels=PATH")
-        return self.oracle.observe(frame.image, frame.labels)
+        return self.oracle.observe(frame.image, frame.labels, self.frame)
+
+    def _side_module_masks(self, frame: Frame) -> np.ndarray:
+        if "side" not in frame.views:
+            raise ValueError("this controller needs the side view: the sim renders it with camera.side_view=true")
+        if self.side is not None:
+            return self.side.detect(frame.views["side"])[1]
+        labels = frame.view_labels.get("side")
+        if labels is None:
+            raise ValueError("perception=oracle needs the side view's ground-truth labels (the sim gives them)")
+        return gt_module_masks(labels)

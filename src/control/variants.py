@@ -3,7 +3,8 @@
     kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, gain)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
-Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too.
+Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
+(and `module_segmenter_side.pt` for a controller trained with the side view).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
 from src.learning.models import Controller, MaskFiller
 from src.perception.extractor import PatchConfig
+from src.perception.frames import FrameConfig
 
 KEYS = {
     "learned": {"kind", "checkpoint", "perception", "reconstruct", "gain"},
@@ -23,16 +25,18 @@ KEYS = {
 }
 
 
-def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict) -> FramePerception:
+def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame: FrameConfig | None = None,
+                side_frame: FrameConfig | None = None) -> FramePerception:
     """Variants that perceive alike share one perception (the segmenters load once)."""
-    key = (kind, str(models)) if kind == "learned" else (kind, patch)
+    key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame)
     if key not in cache:
         thresh = None
         if kind == "learned":  # a run-time choice whose home is params.yaml `perception`
             thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
                                      actuator_ckpt=models / "actuator_segmenter.pt", patch=patch,
-                                     module_score_thresh=thresh)
+                                     module_score_thresh=thresh, frame=frame, side_frame=side_frame,
+                                     side_module_ckpt=models / "module_segmenter_side.pt")
     return cache[key]
 
 
@@ -54,7 +58,11 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         # the predictor's patches must be cut the way its training patches were: the checkpoint says how
         patch = PatchConfig.from_dict(predictor.meta["patch"])
         filler = MaskFiller.load(models / "reconstructor.pt") if variant["reconstruct"] else None
-        return WholeBodyController(_perception(perception_kind, models, patch, cache), predictor, filler=filler,
+        frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # masks cut the way its training masks were
+        side = predictor.meta.get("side_frame")  # trained with the side camera's silhouettes (ours_2view)
+        side_frame = FrameConfig.from_dict(side) if side else None
+        return WholeBodyController(_perception(perception_kind, models, patch, cache, frame, side_frame), predictor,
+                                   filler=filler,
                                    gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel, name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")

@@ -49,6 +49,23 @@ def shape_errors_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tuple[
     return float(d.mean()), float(d[-1])
 
 
+def tip_error_split_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tuple[float, float]:
+    """(image-plane, depth) parts of the tip error in mm: the camera looks along world +y."""
+    d = np.asarray(backbone[-1], float) - np.asarray(target_backbone[-1], float)
+    return float(np.hypot(d[0], d[2])), float(abs(d[1]))
+
+
+def module_volt_errors(final_volts: str, target_volts: str) -> list[float] | None:
+    """Mean |v − v_target| per module (chain position) from a run summary's ';'-joined voltage strings."""
+    if not final_volts or not target_volts:
+        return None
+    v = np.array([float(x) for x in final_volts.split(";")]).reshape(-1, 3)
+    t = np.array([float(x) for x in target_volts.split(";")]).reshape(-1, 3)
+    if v.shape != t.shape:
+        return None
+    return np.abs(v - t).mean(1).round(3).tolist()
+
+
 def steps_to_fraction(curve: list[float] | np.ndarray, fraction: float = 0.9) -> int | None:
     """First step whose reduction from step 0 reaches `fraction` of the final reduction (None: no reduction)."""
     c = np.asarray(curve, float)
@@ -72,6 +89,11 @@ def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
 
+def _mean_lists(rows: list[list[float] | None]) -> list[float] | None:
+    rows = [r for r in rows if r is not None]
+    return np.mean(np.array(rows, float), 0).round(3).tolist() if rows else None
+
+
 def aggregate(runs: list[dict]) -> dict:
     """`results[series][N]` from finished run summaries (series: variant, or variant:condition)."""
     results: dict[str, dict[str, dict]] = {}
@@ -89,6 +111,10 @@ def aggregate(runs: list[dict]) -> dict:
             "final_tip_error_mm_mean": _r(tip_m, 2), "final_tip_error_mm_std": _r(tip_s, 2),
             "final_backbone_error_mm_mean": _r(mean_std([r["final_backbone_error_mm"] for r in rs])[0], 2),
             "final_iou_mean": _r(mean_std([r["final_iou_mean"] for r in rs])[0]),
+            "final_tip_error_plane_mm_mean": _r(mean_std([r.get("final_tip_error_plane_mm") for r in rs])[0], 2),
+            "final_tip_error_depth_mm_mean": _r(mean_std([r.get("final_tip_error_depth_mm") for r in rs])[0], 2),
+            "final_volt_error_by_module": _mean_lists([module_volt_errors(r.get("final_volts", ""),
+                                                                          r.get("target_volts", "")) for r in rs]),
             "steps_to_90pct": steps_to_fraction(mean_curve, 0.9),  # on the mean curve, as plotted
             "noise_floor_nmse_mean": _r(mean_std([r["noise_floor_nmse"] for r in rs])[0]),
             "initial_mse_mean": _r(mean_std([r["initial_mse"] for r in rs])[0], 2),

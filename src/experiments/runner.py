@@ -209,9 +209,10 @@ class RunRecorder:
         if rec.step == 0:
             self.first_mse = mse
             self.outputs.write_overlay(self.spec.run_id, "first", t, f)
-        backbone = tip = None
+        backbone = tip = tip_plane = tip_depth = None
         if t.backbone_mm is not None and f.backbone_mm is not None:
             backbone, tip = M.shape_errors_mm(t.backbone_mm, f.backbone_mm)
+            tip_plane, tip_depth = M.tip_error_split_mm(t.backbone_mm, f.backbone_mm)
         ious = M.module_ious(t.labels, f.labels, self.spec.n_modules) if (
             t.labels is not None and f.labels is not None) else None
         timing = res.timing_ms if res is not None else {}
@@ -220,7 +221,8 @@ class RunRecorder:
             "n_detected": res.n_detected if res is not None else "",
             "mse": _num(mse, 3), "nmse": _num(mse / self.first_mse if self.first_mse else math.nan, 5),
             "noise_floor_mse": _num(self.target.noise_mse, 3), "backbone_error_mm": _num(backbone, 2),
-            "tip_error_mm": _num(tip, 2), "iou_mean": _num(float(np.mean(ious)) if ious else None),
+            "tip_error_mm": _num(tip, 2), "tip_error_plane_mm": _num(tip_plane, 2),
+            "tip_error_depth_mm": _num(tip_depth, 2), "iou_mean": _num(float(np.mean(ious)) if ious else None),
             "iou_modules": _fmt(ious),
             "channels_found": "" if res is None or res.found is None else int(res.found.sum()),
             "channels_filled": "" if res is None or res.filled is None else int(res.filled.sum()),
@@ -242,7 +244,10 @@ class RunRecorder:
             **self.spec.fields(), "status": status, "error": error, "steps_done": max(len(rows) - 1, 0),
             "skipped_steps": sum(r["skipped"] for r in rows),
             "initial_mse": _num(self.first_mse, 3), "final_mse": last.get("mse"), "final_nmse": last.get("nmse"),
-            "final_tip_error_mm": last.get("tip_error_mm"), "final_backbone_error_mm": last.get("backbone_error_mm"),
+            "final_tip_error_mm": last.get("tip_error_mm"),
+            "final_tip_error_plane_mm": last.get("tip_error_plane_mm"),
+            "final_tip_error_depth_mm": last.get("tip_error_depth_mm"),
+            "final_backbone_error_mm": last.get("backbone_error_mm"),
             "final_iou_mean": last.get("iou_mean"), "noise_floor_mse": _num(noise, 3),
             "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
             "nmse_curve": [r["nmse"] for r in rows], "final_volts": last.get("volts", ""),
@@ -372,6 +377,17 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
     }
 
 
+def with_side_view(cfg: dict) -> dict:
+    """The config with the rig's side camera on (a two-view variant runs): every variant sees the same rig."""
+    kind = cfg["rig"]["kind"]
+    if kind == "sim":
+        return deep_merge(cfg, {"rig": {"camera": {"side_view": True}}})
+    if kind == "emulated":
+        return deep_merge(cfg, {"rig": {"sim": {"camera": {"side_view": True}}}})
+    raise ValueError(f"a two-view controller (ours_2view) needs a second camera; rig={kind} has none yet: run the "
+                     "experiment without that variant")
+
+
 def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_rig,
                    raise_on_failure: bool = False) -> dict:
     """Run `cfg` (the composed conf/config.yaml as a dict); returns what metrics.json holds."""
@@ -387,6 +403,8 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
                                           perception=cfg["perception"], drop_channel=drop, cache=cache)
                    for name, variant in exp["variants"].items()}
+    if any(getattr(c.perception, "uses_side", False) for c in controllers.values()):
+        cfg = with_side_view(cfg)
     targets = plan_targets(cfg, controllers)
     conditions = list(exp["conditions"])
     trials = int(exp["trials"])

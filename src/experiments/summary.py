@@ -19,6 +19,8 @@ from src.experiments import plots
 
 PAPER = "paper"  # the variant the paper's figures describe
 NOAUG = "paper_noaug"
+OURS = "ours"  # canonical frames + near pairs + delta (issue 7)
+OURS_2VIEW = "ours_2view"  # ours + the side camera's silhouettes
 TOL = 0.1  # absolute normalized-MSE tolerance used by "comparable" and "≈"
 
 
@@ -234,6 +236,70 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     return rows
 
 
+def ours_rows(exps: dict[str, dict | None]) -> list[str]:
+    """Issue 7's targets for `ours`, each beside `paper` on the same runs' conditions."""
+    st, rep, pert, pay, ml = (exps.get(k) for k in ("structural", "repeatability", "perturbation", "payload",
+                                                     "mask_loss"))
+    ours, paper = finals_by_n(st, OURS), finals_by_n(st, PAPER)
+    rows = ["| target | ours | paper | criterion | verdict |", "|---|---|---|---|---|"]
+    r1 = ours.get(1)
+    rows.append(f"| N = 1 final NMSE | {fmt(r1, 3)} | {fmt(paper.get(1), 3)} | ≤ 0.05 | "
+                f"{verdict(None if r1 is None else r1 <= 0.05)} |")
+    common = sorted(n for n in set(ours) & set(paper) if n >= 2)
+    below = {n: 1 - ours[n] / paper[n] for n in common if paper[n] > 0}
+    listed = ", ".join(f"N={n}: {100 * b:.0f} %" for n, b in below.items()) or "–"
+    rows.append(f"| N ≥ 2: ours below paper | {listed} | – | ≥ 30 % lower at every N | "
+                f"{verdict(None if not below else all(b >= 0.3 for b in below.values()))} |")
+    for n, goal in ((3, 0.25), (5, 0.35)):
+        rows.append(f"| goal: N = {n} final NMSE | {fmt(ours.get(n))} | {fmt(paper.get(n))} | ≤ {goal} | "
+                    f"{verdict(None if ours.get(n) is None else ours[n] <= goal)} |")
+    def tip5(series: str) -> float | None:
+        r = result(st, series, 5)
+        return None if r is None else r["final_tip_error_mm_mean"]
+
+    two = finals_by_n(st, OURS_2VIEW)
+    if two:
+        listed = ", ".join(f"N={n}: {fmt(v)}" for n, v in sorted(two.items()))
+        rows.append(f"| ours_2view final NMSE | {listed} | – | reported beside ours | – |")
+    rows.append(f"| goal: N = 5 tip error, two views | ours_2view {fmt(tip5(OURS_2VIEW), 1)} mm (ours, one view: "
+                f"{fmt(tip5(OURS), 1)} mm) | {fmt(tip5(PAPER), 1)} mm | ≤ 50 mm with two views | "
+                f"{verdict(None if tip5(OURS_2VIEW) is None else tip5(OURS_2VIEW) <= 50)} |")
+    nr, rr = top(rep, OURS)
+    rows.append(f"| repeatability (N={nr}, twisted) | {pm(rr, nd=3)} | {pm(top(rep, PAPER)[1], nd=3)} | std ≤ 0.03 | "
+                f"{verdict(None if rr is None else rr['final_nmse_std'] <= 0.03)} |")
+    without, with_ = finals_by_n(ml, "ours_without_reconstruction"), finals_by_n(ml, "ours_with_reconstruction")
+    for n in sorted(set(without) & set(with_) & set(ours)):
+        ok = with_[n] <= 1.5 * max(ours[n], 1e-9) and without[n] >= with_[n] + 0.05
+        rows.append(f"| mask loss N={n}: with → without reconstruction (normal {fmt(ours[n])}) | "
+                    f"{fmt(with_[n])} → {fmt(without[n])} | {fmt(finals_by_n(ml, 'with_reconstruction').get(n))} → "
+                    f"{fmt(finals_by_n(ml, 'without_reconstruction').get(n))} | with ≤ 1.5× normal, without clearly "
+                    f"worse (≥ +0.05) | {verdict(ok)} |")
+    for exp, conds in ((pert, ("lighting", "obstacle", "affine")), (pay, ("payload",))):
+        n, nominal = top(exp, OURS)
+        for cond in conds:
+            rc = result(exp, f"{OURS}:{cond}", n) if n else None
+            pc = result(exp, f"{PAPER}:{cond}", n) if n else None
+            ok = None if rc is None or nominal is None else \
+                rc["final_nmse_mean"] <= 1.5 * nominal["final_nmse_mean"]
+            rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal | "
+                        f"{verdict(ok)} |")
+    return rows
+
+
+def breakdown_table(exp: dict, series: list[str]) -> list[str]:
+    """Per-module voltage error (by chain position, top first) and the tip error split by view axis."""
+    lines = ["| series | N | |v − v_target| per module, V (top → tip) | tip error mm: image plane | depth |",
+             "|---|---|---|---|---|"]
+    for s in series:
+        for n in sorted(int(k) for k in exp["metrics"]["results"].get(s, {})):
+            r = result(exp, s, n)
+            per = r.get("final_volt_error_by_module")
+            lines.append(f"| {s} | {n} | {' · '.join(f'{v:.2f}' for v in per) if per else '–'} | "
+                         f"{fmt(r.get('final_tip_error_plane_mm_mean'), 1)} | "
+                         f"{fmt(r.get('final_tip_error_depth_mm_mean'), 1)} |")
+    return lines
+
+
 def _capture_minutes(summary: dict, name: str) -> str:
     """The capture time of one set; a resumed capture is extrapolated from the samples it took."""
     counts, seconds = summary.get(name, {}), float(summary[f"{name}_s"])
@@ -277,8 +343,13 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
               "curve reaching 90 % of its final reduction. The noise floor is MSE between two captures of the "
               "target pose, divided by the run's initial MSE: no controller can go below it. Tip/backbone "
               "errors (mm) and silhouette IoU are sim ground truth the paper could not measure.", "",
-              "## Against the paper (SPEC §5)", "", *paper_rows(exps, load_timings(capture_summary, learning_dir)),
-              ""]
+              "## Against the paper (SPEC §5)", "",
+              "Rows describe the `paper` variant (the method as published).", "",
+              *paper_rows(exps, load_timings(capture_summary, learning_dir)), "",
+              "## Ours against the paper's method (issue 7)", "",
+              "`ours`: canonical module frames (level base, fixed scale, neighbours suppressed), near + random "
+              "training pairs predicting Δv, K = 1. Same rig, targets, perception and step budget as `paper`.", "",
+              *ours_rows(exps), ""]
     figures.mkdir(parents=True, exist_ok=True)
 
     def section(title: str, exp: dict | None, body) -> None:
@@ -297,15 +368,20 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         lines.append("")
 
     def structural(exp: dict) -> None:
-        curves = curves_for(exp, lambda s, n: f"N={n}" if s == PAPER else None)
-        fig = plots.plot_curves(figures / "structural_nmse.png", curves, "Structural: normalized MSE per N "
-                                "(mean ± std over postures)", reference=0.4, reference_label="paper, N=5 final") \
-            if curves else None
-        grid = overlay_figure(figures / "structural_overlays.png", exp,
-                              [(f"N={n}", lambda r, n=n: r["series"] == PAPER and r["n_modules"] == n)
-                               for n in range(1, 6)])
-        lines.extend([figure_link(fig, md_dir, "structural curves"), "", *per_n_table(exp, [PAPER]), "",
-                      figure_link(grid, md_dir, "structural overlays")])
+        variants = [v for v in (OURS, OURS_2VIEW, PAPER) if v in exp["metrics"]["results"]]
+        for v in variants:
+            curves = curves_for(exp, lambda s, n, v=v: f"N={n}" if s == v else None)
+            fig = plots.plot_curves(figures / f"structural_nmse_{v}.png", curves, f"Structural, {v}: normalized MSE "
+                                    "per N (mean ± std over postures)", reference=0.4,
+                                    reference_label="paper, N=5 final") if curves else None
+            lines.extend([figure_link(fig, md_dir, f"structural curves, {v}"), ""])
+        lines.extend([*per_n_table(exp, variants), "", "Per-module breakdown (final step, mean over postures):", "",
+                      *breakdown_table(exp, variants), ""])
+        for v in variants:
+            grid = overlay_figure(figures / f"structural_overlays_{v}.png", exp,
+                                  [(f"N={n}", lambda r, n=n, v=v: r["series"] == v and r["n_modules"] == n)
+                                   for n in range(1, 6)])
+            lines.extend([figure_link(grid, md_dir, f"structural overlays, {v}"), ""])
 
     def repeatability(exp: dict) -> None:
         curves = curves_for(exp, lambda s, n: f"{s} N={n}")
@@ -314,7 +390,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         finals = [r["final_nmse"] for r in exp["runs"] if r["status"] == "finished"]
         lines.extend([figure_link(fig, md_dir, "repeatability curves"), "",
                       f"Final normalized MSE per trial: {', '.join(fmt(v, 3) for v in finals) or '–'}.", "",
-                      *per_n_table(exp, [PAPER])])
+                      *per_n_table(exp, [v for v in (OURS, PAPER) if v in exp["metrics"]["results"]])])
 
     def ablation(exp: dict) -> None:
         groups = {label: {int(n): (r["final_nmse_mean"], r["final_nmse_std"])
@@ -326,12 +402,13 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
 
     def perturbation(exp: dict) -> None:
         conds = exp["metrics"]["conditions"]
-        curves = curves_for(exp, lambda s, n: s.split(":", 1)[1] if ":" in s else "nominal")
+        curves = curves_for(exp, lambda s, n: (s.split(":", 1)[1] if ":" in s else "nominal") + (
+            "" if s.split(":")[0] == PAPER else f" ({s.split(':')[0]})"))
         fig = plots.plot_curves(figures / "perturbation_nmse.png", curves, "Perturbations, 5 modules") \
             if curves else None
         grid = overlay_figure(figures / "perturbation_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in conds])
-        series = [PAPER if c == "nominal" else f"{PAPER}:{c}" for c in conds]
+        series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
         lines.extend([figure_link(fig, md_dir, "perturbation curves"), "", *per_n_table(exp, series), "",
                       "Targets are captured in the nominal scene. Under `affine` the controller sees the transformed "
                       "feedback image while the target is not transformed, so image MSE and IoU cannot reach the "
@@ -339,13 +416,14 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
                       "measure of the shape there.", "", figure_link(grid, md_dir, "perturbation overlays")])
 
     def payload(exp: dict) -> None:
-        curves = curves_for(exp, lambda s, n: "payload 0.5 kg" if s.endswith(":payload") else "no payload")
+        curves = curves_for(exp, lambda s, n: ("payload 0.5 kg" if s.endswith(":payload") else "no payload") + (
+            "" if s.split(":")[0] == PAPER else f" ({s.split(':')[0]})"))
         fig = plots.plot_curves(figures / "payload_nmse.png", curves, "Payload, 5 modules (mean ± std over postures)") \
             if curves else None
         grid = overlay_figure(figures / "payload_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
         lines.extend([figure_link(fig, md_dir, "payload curves"), "",
-                      *per_n_table(exp, [PAPER, f"{PAPER}:payload"]), "",
+                      *per_n_table(exp, [OURS, f"{OURS}:payload", PAPER, f"{PAPER}:payload"]), "",
                       figure_link(grid, md_dir, "payload overlays")])
 
     def mask_loss(exp: dict) -> None:

@@ -37,7 +37,7 @@ def summarize(values: np.ndarray) -> dict:
     a = np.abs(np.asarray(values, float))
     if len(a) == 0:
         return {"n": 0}
-    stats = {f"p{q}": round(float(np.percentile(a, q)), 3) for q in (50, 95, 99)}
+    stats = {f"p{q}": round(float(np.percentile(a, q)), 3) for q in (1, 50, 95, 99)}
     return {"n": int(len(a)), **stats, "max": round(float(a.max()), 3)}
 
 
@@ -56,6 +56,21 @@ def choose_ranges(measured: dict, single: dict) -> dict:
             "translate_frac": round(max(0.01, math.ceil(100 * shift) / 100), 2)}
 
 
+def choose_ranges_canonical(measured: dict, single: dict, base_line_error_deg: dict) -> dict:
+    """Canonical frames: rotate by the base line's error (p99, at least 2°), shift by the chain's extra
+    offset, and scale by how far the chain modules' apparent size reaches beyond the single modules'
+    (p1 and p99 of sqrt(area); depth bending moves a module toward or away from the camera, while the
+    single modules' own spread is shortening, which the network must keep reading)."""
+    shift = max(measured["offset_x"]["p99"] - single["offset_x"]["p99"],
+                measured["offset_y"]["p99"] - single["offset_y"]["p99"])
+    size_spread = measured["sqrt_area_px"]["p99"] / max(single["sqrt_area_px"]["p99"], 1e-9) - 1.0
+    low_spread = 1.0 - measured["sqrt_area_px"]["p1"] / max(single["sqrt_area_px"]["p1"], 1e-9)
+    spread = max(0.02, math.ceil(100 * max(size_spread, low_spread)) / 100)
+    return {"rotation_deg": float(max(2, math.ceil(base_line_error_deg["p99"]))),
+            "translate_frac": round(max(0.01, math.ceil(100 * shift) / 100), 2),
+            "scale": [round(1 - spread, 2), round(1 + spread, 2)]}
+
+
 def augment(base: MaskSet, factor: int, rotation_deg: float, translate_frac: float, scale: list[float] | None,
             seed: int) -> MaskSet:
     """`factor` copies of every pair (copy 0 unchanged); factor 1 is the no-augmentation set."""
@@ -67,7 +82,7 @@ def augment(base: MaskSet, factor: int, rotation_deg: float, translate_frac: flo
                                     mask_interpolation=cv2.INTER_NEAREST, border_mode=cv2.BORDER_CONSTANT,
                                     fill=0, fill_mask=0, p=1.0)], seed=seed)
     n, size = len(base), base.size
-    masks = np.zeros((n * factor, 3, size, size), bool)
+    masks = np.zeros((n * factor, base.masks.shape[1], size, size), bool)
     for i in tqdm(range(n), desc=f"augment x{factor}", unit="pair", disable=factor == 1):
         src = base.masks[i]
         masks[i * factor] = src

@@ -2,6 +2,7 @@
 
 Input layouts (one source of truth, used by training and by the controller):
   controller     9 channels = current mask L, C, R · target mask L, C, R · voltage map v/V_max L, C, R
+                 (two views: 11 = current L, C, R, side · target L, C, R, side · voltage map)
   reconstructor  5 channels = the two present masks (in L, C, R order) · voltage map L, C, R
 Checkpoints carry `meta` (patch config, V_max, channel order, variant, gain, what the network
 predicts) copied from the data set they were trained on, and load with `weights_only=True`.
@@ -126,9 +127,10 @@ def _load(path: str | Path, kind: str, device: str | torch.device) -> dict:
 
 
 def build_predictor(meta: dict) -> VoltagePredictor:
+    """The network a checkpoint's meta describes: 2 × mask channels (current, target) + 3 voltage channels."""
     arch = meta["arch"]
-    return VoltagePredictor(9, tuple(arch["channels"]), int(arch["hidden"]), float(arch["dropout"]),
-                            arch.get("input_size"))
+    return VoltagePredictor(2 * int(meta.get("mask_channels", 3)) + 3, tuple(arch["channels"]), int(arch["hidden"]),
+                            float(arch["dropout"]), arch.get("input_size"))
 
 
 class Controller:

@@ -7,6 +7,11 @@ bit-packed in memory and are unpacked batch by batch.
 Controller pairs (the paper's): anchor and partner drawn at random from the training set; input =
 (anchor mask, partner mask, anchor voltage map), target = partner voltage. Adam, Smooth L1, cosine
 learning-rate schedule over a fixed iteration budget.
+
+Random pairs let a network ignore the current state (the partner's masks alone name its voltage),
+so the loop only smooths one guess. Ours mixes in `near_fraction` near pairs, whose partner is a
+grid sample within `near_radius_v` of the anchor on every muscle, and predicts Δv = partner − anchor:
+close to the target the answer then depends on where the robot is now.
 """
 
 from __future__ import annotations
@@ -60,6 +65,35 @@ def cosine_lr(step: int, total: int, base: float, warmup: int = 0, final_frac: f
 def sample_pairs(rng: np.random.Generator, idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Random anchor/partner pairs from the index set (the paper's pairing)."""
     return rng.choice(idx, n), rng.choice(idx, n)
+
+
+class PairSampler:
+    """Anchor/partner pairs from `idx`: a `near_fraction` of near pairs (partner from a grid sample within
+    `near_radius_v` volts of the anchor's on every muscle, any augmented copy), the rest random."""
+
+    def __init__(self, idx: np.ndarray, volts: np.ndarray, base: np.ndarray, near_fraction: float = 0.0,
+                 near_radius_v: float = 1.0) -> None:
+        if not 0.0 <= near_fraction <= 1.0:
+            raise ValueError(f"near_fraction must be in [0, 1], got {near_fraction}")
+        self.idx, self.near_fraction = np.asarray(idx), float(near_fraction)
+        if self.near_fraction == 0.0:
+            return
+        bases, first = np.unique(base[self.idx], return_index=True)
+        self.copies = [self.idx[base[self.idx] == b] for b in bases]  # indices of each base's copies
+        self.base_pos = {int(b): k for k, b in enumerate(bases)}
+        base_volts = volts[self.idx[first]]
+        close = np.abs(base_volts[:, None, :] - base_volts[None, :, :]).max(-1) <= near_radius_v + 1e-6
+        self.neighbours = [np.nonzero(row)[0] for row in close]  # includes the base itself (Δv = 0)
+        self.base = base
+
+    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        anchors, partners = sample_pairs(rng, self.idx, n)
+        if self.near_fraction == 0.0:
+            return anchors, partners
+        for k in np.nonzero(rng.random(n) < self.near_fraction)[0]:
+            near = self.neighbours[self.base_pos[int(self.base[anchors[k]])]]
+            partners[k] = rng.choice(self.copies[int(rng.choice(near))])
+        return anchors, partners
 
 
 def controller_batch(packed: np.ndarray, volts: np.ndarray, anchors: np.ndarray, partners: np.ndarray, v_max: float,
@@ -129,6 +163,13 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
     v_max = meta["v_max"]
     meta |= {"variant": cfg["variant"], "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
              "augmentation": ms.meta.get("augmentation")}
+    if "frame" in ms.meta:  # canonical module frames (ours); absent: the paper's box frame
+        meta["frame"] = ms.meta["frame"]
+    if ms.masks.shape[1] != 3:  # a second view's channel after L, C, R (ours_2view)
+        meta |= {"mask_channels": int(ms.masks.shape[1]), "views": ms.meta["views"],
+                 "side_frame": ms.meta["side_frame"]}
+    if cfg.get("near_fraction"):
+        meta["near_pairs"] = {"fraction": float(cfg["near_fraction"]), "radius_v": float(cfg["near_radius_v"])}
     model = build_predictor(meta).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 0)))
     loss_fn = nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
@@ -138,14 +179,16 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
     start, history = _resume(resume_path, fingerprint, model, opt, out.name)
     rng = np.random.default_rng([int(cfg["seed"]), start])
     eval_rng = np.random.default_rng(int(cfg["seed"]) + 1)
-    val_pairs = sample_pairs(eval_rng, val_idx, min(2048, 8 * batch))
+    near = (float(cfg.get("near_fraction", 0.0)), float(cfg.get("near_radius_v", 1.0)))
+    train_pairs = PairSampler(train_idx, ms.volts, ms.base, *near)
+    val_pairs = PairSampler(val_idx, ms.volts, ms.base, *near)(eval_rng, min(2048, 8 * batch))
     volts = ms.volts.astype(np.float32)
     t0, load_s, running = time.perf_counter(), 0.0, []
     model.train()
     bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
     for step in bar:
         tl = time.perf_counter()
-        x, y = controller_batch(ms.masks, volts, *sample_pairs(rng, train_idx, batch), v_max, cfg["predicts"], device)
+        x, y = controller_batch(ms.masks, volts, *train_pairs(rng, batch), v_max, cfg["predicts"], device)
         load_s += time.perf_counter() - tl
         for group in opt.param_groups:
             group["lr"] = cosine_lr(step, total, float(cfg["lr"]), int(cfg.get("warmup", 0)))

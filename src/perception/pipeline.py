@@ -2,7 +2,9 @@
 
 `LearnedPerception` runs the two trained segmenters (all patches of one image in one batched call);
 `OraclePerception` computes the same outputs from the sim's ground-truth label map, so experiments
-can tell perception error from control error. Both return an `Observation`.
+can tell perception error from control error. Both return an `Observation`, with the patches cut in
+the paper's box windows or, given a canonical `FrameConfig`, in canonical module frames
+(src/perception/frames.py).
 """
 
 from __future__ import annotations
@@ -10,18 +12,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from src.perception.actuator_masks import order_masks
 from src.perception.extractor import (
     PatchConfig,
+    background_color,
     crop_maps,
     extract_patches,
     mask_box,
     sort_top_to_bottom,
     suppress_contained,
 )
+from src.perception.frames import FrameConfig, canonical_matrices, canonical_patches, keep_masks
 from src.perception.segmenter import default_device, load_segmenter
 from src.perception.train import predict
 from src.rig import labels as L
@@ -32,10 +37,14 @@ class Observation:
     """Per-module perception of one image, modules ordered top to bottom."""
 
     boxes: np.ndarray  # (N, 4) module boxes in image pixels
-    windows: np.ndarray  # (N, 3) square crop windows (x0, y0, side)
+    windows: np.ndarray | None  # (N, 3) square crop windows (x0, y0, side); None in canonical frames
     patches: np.ndarray  # (N, S, S, 3) uint8
     masks: np.ndarray  # (N, 3, S, S) bool, channels left/center/right
     found: np.ndarray  # (N, 3) bool, False where a channel could not be formed
+    module_masks: np.ndarray | None = None  # (N, H, W) bool instance masks in the image (canonical frames)
+    side_masks: np.ndarray | None = None  # (M, 1, S, S) the side view's module silhouettes (two-view variant)
+    frame: str = "box"  # the frame patches and masks are in: box | canonical
+    matrices: np.ndarray | None = None  # (N, 2, 3) image -> patch affines (canonical frames)
 
     @property
     def n_modules(self) -> int:
@@ -44,47 +53,83 @@ class Observation:
 
 def empty_observation(size: int) -> Observation:
     return Observation(np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, size, size, 3), np.uint8),
-                       np.zeros((0, 3, size, size), bool), np.zeros((0, 3), bool))
+                       np.zeros((0, 3, size, size), bool), np.zeros((0, 3), bool), np.zeros((0, 1, 1), bool))
+
+
+class ModuleDetector:
+    """The module segmenter alone: module boxes and instance masks in an image, top to bottom.
+
+    `score_thresh` overrides the detection threshold recorded at training time (a run-time choice: on
+    strongly bent chains a stray half-module proposal scores 0.5–0.65 while every real module scores
+    ≥ 0.97).
+    """
+
+    def __init__(self, ckpt: str | Path, device: torch.device, score_thresh: float | None = None) -> None:
+        self.device = device
+        self.model, self.cfg = load_segmenter(ckpt, device)
+        self.score = float(score_thresh if score_thresh is not None else self.cfg["score_thresh"])
+
+    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom.
+
+        Masks are made disjoint (each pixel goes to the module of highest probability above 0.5), so two
+        neighbours meet along one line: the plate between them, which the canonical frame is fitted to.
+        """
+        det = predict(self.model, [image], self.device)[0]
+        confident = det["scores"] >= self.score
+        boxes, scores, probs = det["boxes"][confident], det["scores"][confident], det["masks"][confident]
+        kept = suppress_contained(boxes, scores)
+        boxes, probs = boxes[kept], probs[kept]
+        order = sort_top_to_bottom(boxes)
+        boxes, probs = boxes[order], probs[order]
+        if len(probs) == 0:
+            return boxes, np.zeros((0,) + image.shape[:2], bool)
+        owner = probs.argmax(0)
+        masks = (probs > 0.5) & (owner[None] == np.arange(len(probs))[:, None, None])
+        return boxes, masks
 
 
 class LearnedPerception:
     """The two segmenters from their checkpoints; the actuator checkpoint carries the patch config.
 
-    `module_score_thresh` overrides the module detection threshold recorded at training time (a
-    run-time choice: on strongly bent chains a stray half-module proposal scores 0.5–0.65 while
-    every real module scores ≥ 0.97).
+    `module_score_thresh`: the module detector's run-time threshold (see `ModuleDetector`).
     """
 
     def __init__(self, module_ckpt: str | Path, actuator_ckpt: str | Path, device: str | None = None,
                  module_score_thresh: float | None = None) -> None:
         self.device = torch.device(device) if device else default_device()
-        self.module_model, self.module_cfg = load_segmenter(module_ckpt, self.device)
+        self.modules = ModuleDetector(module_ckpt, self.device, module_score_thresh)
+        self.module_score = self.modules.score
         self.actuator_model, self.actuator_cfg = load_segmenter(actuator_ckpt, self.device)
         self.patch = PatchConfig.from_dict(self.actuator_cfg["patch"])
-        self.module_score = float(module_score_thresh if module_score_thresh is not None
-                                  else self.module_cfg["score_thresh"])
         self.mask_cfg = self.actuator_cfg["actuator_masks"]
 
-    def detect_modules(self, image: np.ndarray) -> np.ndarray:
-        """Module boxes, top to bottom."""
-        det = predict(self.module_model, [image], self.device)[0]
-        confident = det["scores"] >= self.module_score
-        boxes, scores = det["boxes"][confident], det["scores"][confident]
-        boxes = boxes[suppress_contained(boxes, scores)]
-        return boxes[sort_top_to_bottom(boxes)]
+    def detect_modules(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom."""
+        return self.modules.detect(image)
 
-    def observe(self, image: np.ndarray) -> Observation:
-        boxes = self.detect_modules(image)
+    def observe(self, image: np.ndarray, frame: FrameConfig | None = None) -> Observation:
+        boxes, module_masks = self.detect_modules(image)
         if len(boxes) == 0:
             return empty_observation(self.patch.size)
-        patches, windows = extract_patches(image, boxes, self.patch)
+        size, windows, mats, keep = self.patch.size, None, None, None
+        if frame is None or frame.kind == "box":
+            patches, windows = extract_patches(image, boxes, self.patch)
+        else:
+            mats = canonical_matrices(module_masks, frame, size, image)
+            keep = keep_masks(module_masks, mats, frame, size)
+            patches = canonical_patches(image, mats, keep, background_color(image))
         dets = predict(self.actuator_model, list(patches), self.device)  # one batched call
-        masks = np.zeros((len(boxes), 3, self.patch.size, self.patch.size), bool)
+        masks = np.zeros((len(boxes), 3, size, size), bool)
         found = np.zeros((len(boxes), 3), bool)
         for i, d in enumerate(dets):
             masks[i], found[i] = order_masks(d["masks"], d["scores"], d["labels"],
                                              float(self.mask_cfg["score_thresh"]), int(self.mask_cfg["min_area_px"]))
-        return Observation(boxes, windows, patches, masks, found)
+        if keep is not None:  # neighbours never count, even if the segmenter reaches into the blend
+            masks &= keep[:, None]
+            found &= masks.reshape(len(masks), 3, -1).any(-1)
+        return Observation(boxes, windows, patches, masks, found, module_masks,
+                           frame="box" if mats is None else "canonical", matrices=mats)
 
 
 def gt_module_boxes(labels: np.ndarray) -> tuple[list[int], np.ndarray]:
@@ -100,6 +145,12 @@ def gt_module_boxes(labels: np.ndarray) -> tuple[list[int], np.ndarray]:
     return [modules[i] for i in order], boxes[order]
 
 
+def gt_module_masks(labels: np.ndarray) -> np.ndarray:
+    """(N, H, W) bool instance masks of the visible modules in a label map, top to bottom."""
+    modules, _ = gt_module_boxes(labels)
+    return np.stack([L.module_mask(labels, m) for m in modules]) if modules else np.zeros((0,) + labels.shape, bool)
+
+
 def gt_patch_masks(labels: np.ndarray, modules: list[int], windows: np.ndarray, size: int) -> np.ndarray:
     """(N, 3, S, S) bool ground-truth muscle masks of each module, cut with its window."""
     label_patches = crop_maps(labels, windows, size)
@@ -113,13 +164,25 @@ class OraclePerception:
     def __init__(self, patch: PatchConfig) -> None:
         self.patch = patch
 
-    def observe(self, image: np.ndarray, labels: np.ndarray) -> Observation:
+    def observe(self, image: np.ndarray, labels: np.ndarray, frame: FrameConfig | None = None) -> Observation:
         if labels is None:
             raise ValueError("oracle perception needs the sim's ground-truth labels (rig=sim)")
         modules, boxes = gt_module_boxes(labels)
         if not modules:
             return empty_observation(self.patch.size)
-        patches, windows = extract_patches(image, boxes, self.patch)
-        masks = gt_patch_masks(labels, modules, windows, self.patch.size)
+        size = self.patch.size
+        module_masks = np.stack([L.module_mask(labels, m) for m in modules])
+        if frame is None or frame.kind == "box":
+            patches, windows = extract_patches(image, boxes, self.patch)
+            masks = gt_patch_masks(labels, modules, windows, size)
+            mats = None
+        else:
+            windows, mats = None, canonical_matrices(module_masks, frame, size, image)
+            patches = canonical_patches(image, mats, keep_masks(module_masks, mats, frame, size),
+                                        background_color(image))
+            cut = [cv2.warpAffine(labels, a, (size, size), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                                  borderValue=0) for a in mats]
+            masks = np.stack([[cut[i] == L.muscle_code(m, c) for c in range(3)] for i, m in enumerate(modules)])
         found = masks.reshape(len(modules), 3, -1).any(-1)
-        return Observation(boxes, windows, patches, masks, found)
+        return Observation(boxes, windows, patches, masks, found, module_masks,
+                           frame="box" if mats is None else "canonical", matrices=mats)

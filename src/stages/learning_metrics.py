@@ -3,8 +3,10 @@
     python -m src.stages.learning_metrics --models models --data data/learning --out reports/learning/metrics.json
 
 Held-out = the grid samples that the split (stored in every checkpoint) kept out of training, for
-both controllers alike. "Clean" pairs are two un-augmented held-out samples; "augmented" pairs are
-drawn from the held-out samples' augmented copies — what a downstream module looks like.
+every controller alike. "Clean" pairs are two un-augmented held-out samples; "augmented" pairs are
+drawn from the held-out samples' augmented copies — what a downstream module looks like. Ours is
+measured on its own (canonical-frame) sets, on random pairs as the paper's and on near pairs (the
+partner within its training radius), where the current state matters.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from src.config import load_params
 from src.data import atomic
 from src.learning.maskset import load_maskset
 from src.learning.models import Controller, MaskFiller
-from src.learning.train import evaluate_controller, reconstruction_scores, split_by_base
+from src.learning.train import PairSampler, evaluate_controller, reconstruction_scores, split_by_base
 from src.perception.segmenter import default_device
 
 log = logging.getLogger("learning_metrics")
@@ -55,14 +57,35 @@ def main(argv: list[str] | None = None) -> None:
             res = evaluate_controller(ctrl, ms, rng.choice(idx, n), rng.choice(idx, n), int(p["seed"]))
             metrics[f"{key}_val_mae_volts{suffix}"] = res["mae_volts"]
             metrics[f"{key}_val{suffix or '_clean_pairs'}"] = res
+    for variant, suffix_set in (("ours", "ours"), ("ours_2view", "2view")):
+        base_set, aug_set = data / f"base_{suffix_set}.npz", data / f"augmented_{suffix_set}.npz"
+        ckpt = models / f"controller_{variant}.pt"
+        if not (ckpt.is_file() and base_set.is_file() and aug_set.is_file()):
+            continue
+        ctrl = Controller.load(ckpt, device)
+        near = ctrl.meta.get("near_pairs", {"fraction": 1.0, "radius_v": 1.0})
+        for suffix, ms in (("", load_maskset(base_set)), ("_augmented_pairs", load_maskset(aug_set))):
+            idx = held_out(ms, ctrl.meta)
+            res = evaluate_controller(ctrl, ms, rng.choice(idx, n), rng.choice(idx, n), int(p["seed"]))
+            metrics[f"controller_{variant}_val_mae_volts{suffix}"] = res["mae_volts"]
+            metrics[f"controller_{variant}_val{suffix or '_clean_pairs'}"] = res
+            anchors, partners = PairSampler(idx, ms.volts, ms.base, 1.0, near["radius_v"])(rng, n)
+            metrics[f"controller_{variant}_val_near{suffix or '_clean'}_pairs"] = \
+                evaluate_controller(ctrl, ms, anchors, partners, int(p["seed"]))
     filler = MaskFiller.load(models / "reconstructor.pt", device)
     idx = held_out(augmented, filler.meta)
     sel = rng.choice(idx, min(int(p["pairs"]), len(idx)), replace=False)
     scores = reconstruction_scores(filler, augmented.masks[sel], augmented.volts[sel])
     metrics["reconstructor_val_iou"], metrics["reconstructor_val_dice"] = scores["iou"], scores["dice"]
     metrics["anchor_dependence_volts"] = {k: metrics[f"{k}_val_clean_pairs"]["anchor_dependence_volts"]
-                                          for k in ("controller", "controller_noaug")}
-    for section in ("controller_paper", "controller_paper_noaug", "reconstructor"):
+                                          for k in ("controller", "controller_noaug", "controller_ours",
+                                                    "controller_ours_2view") if f"{k}_val_clean_pairs" in metrics}
+    for k in ("controller_ours", "controller_ours_2view"):
+        if f"{k}_val_near_clean_pairs" in metrics:
+            metrics["anchor_dependence_volts"][f"{k}_near_pairs"] = \
+                metrics[f"{k}_val_near_clean_pairs"]["anchor_dependence_volts"]
+    for section in ("controller_paper", "controller_paper_noaug", "controller_ours", "controller_ours_2view",
+                    "reconstructor"):
         train_report = Path(args.reports) / f"{section}.json"
         timing[section] = json.loads(train_report.read_text())["train_s"] if train_report.exists() else None
     metrics["training_time_s"] = timing

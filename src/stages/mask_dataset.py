@@ -5,6 +5,8 @@
 
 Masks come from the learned perception chain (module segmenter → extractor → actuator segmenter),
 the same chain the controller sees at run time; `source: oracle` uses ground truth instead (sim).
+`frame` says which patch frame the masks are drawn in (src/perception/frames.py): `box` (the
+paper's, the default) or `canonical` (ours); the set's meta records it with the image height.
 A sample whose masks cannot be formed (not exactly one module, or a muscle not found) is left out
 and listed by id in the report — never dropped silently.
 """
@@ -26,12 +28,13 @@ from src.data.capture import read_manifest
 from src.learning.maskset import MaskSet, save_maskset
 from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
+from src.perception.frames import FrameConfig
 from src.perception.pipeline import LearnedPerception, OraclePerception
 
 log = logging.getLogger("mask_dataset")
 
 
-def build(grid: Path, models: Path, source: str, patches: dict) -> tuple[MaskSet, dict]:
+def build(grid: Path, models: Path, source: str, patches: dict, frame: dict | None = None) -> tuple[MaskSet, dict]:
     records = read_manifest(grid)
     if not records:
         raise FileNotFoundError(f"{grid}: no grid captures (manifest.jsonl missing or empty)")
@@ -43,13 +46,17 @@ def build(grid: Path, models: Path, source: str, patches: dict) -> tuple[MaskSet
         perception = OraclePerception(patch)
     else:
         raise ValueError(f"mask_dataset.source must be 'learned' or 'oracle', got {source!r}")
+    frame_cfg = FrameConfig.from_dict(frame)
+    if frame_cfg.kind != "box":  # the fixed scale is a fraction of this camera's image height
+        height = atomic.read_png(grid / records[0]["file"]).shape[0]
+        frame_cfg = FrameConfig.from_dict({**frame_cfg.as_dict(), "image_height": int(height)})
     masks, volts, base, ids, unformed = [], [], [], [], []
     for i, rec in enumerate(tqdm(records, desc="mask dataset", unit="img")):
         image = atomic.read_png(grid / rec["file"])
         if source == "oracle":
-            obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False))
+            obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False), frame_cfg)
         else:
-            obs = perception.observe(image)
+            obs = perception.observe(image, frame_cfg)
         if obs.n_modules != 1 or not obs.found[0].all():
             why = f"{obs.n_modules} modules detected" if obs.n_modules != 1 else \
                 f"missing {channel_names(obs.found[0])}"
@@ -60,15 +67,18 @@ def build(grid: Path, models: Path, source: str, patches: dict) -> tuple[MaskSet
         base.append(i)
         ids.append(rec["id"])
     meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
+    if frame_cfg.kind != "box":  # no key: the paper's box frame
+        meta["frame"] = frame_cfg.as_dict()
     maskset = MaskSet(np.array(masks, bool).reshape(-1, 3, patch.size, patch.size), np.array(volts, np.float32),
                       np.array(base), ids, meta)
     report = {"samples": len(records), "pairs": len(maskset), "unformed": len(unformed), "unformed_ids": unformed,
-              "source": source, "patch": patch.as_dict()}
+              "source": source, "patch": patch.as_dict(), "frame": frame_cfg.as_dict()}
     return maskset, report
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--section", default="mask_dataset", help="params.yaml section (mask_dataset, mask_dataset_ours)")
     ap.add_argument("--grid", default="data/capture/grid")
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="data/learning/base.npz")
@@ -77,9 +87,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_flush_denormal(True)
-    p = load_params("mask_dataset", args.params)
+    p = load_params(args.section, args.params)
     patches = load_params("patches", args.params)
-    maskset, report = build(Path(args.grid), Path(args.models), p["source"], patches)
+    maskset, report = build(Path(args.grid), Path(args.models), p["source"], patches, p.get("frame"))
     save_maskset(args.out, maskset)
     atomic.write_json(args.report, report)
     log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])

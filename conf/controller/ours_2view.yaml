@@ -1,0 +1,8 @@
+# Ours with a second camera: the side view's module silhouettes (its own module segmenter, the same
+# canonical frames) as a 4th mask channel, so bending toward or away from the front camera is seen.
+# An experiment with this variant turns the rig's side camera on for every variant (sim/emulated).
+defaults:
+  - ours
+  - _self_
+
+checkpoint: controller_ours_2view.pt

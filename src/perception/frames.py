@@ -1,0 +1,177 @@
+"""Module frames: the patch coordinates a module's masks are drawn in for the voltage predictor.
+
+    box        the paper's: the extractor's square window around the module's box, scaled to it. A
+               module that shortens or tilts is rescaled and shifted with its box, so the patch hides
+               part of what the voltages did (notably the common mode: the shortening).
+    canonical  ours: a fixed-scale window hung from the module's base. Module 1 hangs from the rig's
+               level mount; module n > 1 from the plate it shares with module n − 1, whose line is
+               fitted to the band of module n's mask that borders module n − 1. The patch is rotated
+               so that base is level and the base point sits at a fixed place, so every module looks
+               like the single modules of the training grid, whatever the bends above it did. Masks are
+               cut to the module's own (dilated) instance mask, so neighbours never show.
+
+Both frames are computed from the module segmenter's instance masks (learned) or the label map
+(oracle), the same way for training data, current and target images. In the canonical frame the
+actuator segmenter runs on the canonical RGB patch itself: every module reaches it upright and
+alone, as the single modules it was shown, however bent the chain above it is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from src.perception.extractor import background_color
+
+FRAME_KINDS = ("box", "canonical")
+
+
+@dataclass(frozen=True)
+class FrameConfig:
+    kind: str = "box"
+    window_frac: float = 0.18  # canonical window side, fraction of the image height (the fixed scale)
+    base_y: float = 0.12  # where the base point sits, fraction of the patch side from the top
+    band_frac: float = 0.05  # thickness of the mask band the base line is fitted to, fraction of the window
+    keep_dilate_frac: float = 0.03  # the own-instance mask is grown by this (fraction of the patch side)
+    plate_dark_frac: float = 0.3  # plate pixels: darker than this fraction of the background's brightness
+    image_height: int | None = None  # height of the images the frame was defined on (set by the mask dataset)
+
+    def __post_init__(self) -> None:
+        if self.kind not in FRAME_KINDS:
+            raise ValueError(f"frame.kind must be one of {FRAME_KINDS}, got {self.kind!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> FrameConfig:
+        d = dict(d or {})
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"frame: unknown keys {sorted(unknown)} (expected {sorted(cls.__dataclass_fields__)})")
+        return cls(**d)
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def principal_angle(ys: np.ndarray, xs: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """Angle (radians, in (−π/2, π/2]) of the major axis of a (weighted) pixel set, from the image x axis
+    (y down)."""
+    w = np.ones(len(xs)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    x, y = xs - (w * xs).sum(), ys - (w * ys).sum()
+    return 0.5 * math.atan2(2 * (w * x * y).sum(), (w * x * x).sum() - (w * y * y).sum())
+
+
+def _disk(radius: float) -> np.ndarray:
+    r = max(1, int(round(radius)))
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px: float, dark: float) -> float | None:
+    """Angle of the dark plate between two neighbouring module masks: a darkness-weighted line fit to the
+    pixels within `reach_px` of both. None when too few dark pixels are there."""
+    junction = cv2.dilate(upper.astype(np.uint8), _disk(reach_px)) & cv2.dilate(lower.astype(np.uint8), _disk(reach_px))
+    ys, xs = np.nonzero(junction)
+    w = np.clip(dark - gray[ys, xs], 0, None)
+    if (w > 0).sum() < 20:
+        return None
+    keep = w > 0
+    return principal_angle(ys[keep], xs[keep], w[keep])
+
+
+def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | None = None,
+                 plate_dark_frac: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Base point (N, 2) (x, y) and base angle (N,) in radians of each module, masks top to bottom.
+
+    Module 1: the top band of its mask, level (the mount is fixed to the rig). Module n > 1: the band
+    of its mask within `band_px` of module n − 1's nearest pixel; its angle is the plate line's, fitted
+    to the dark plate pixels between the two masks when `image` is given (a learned mask's boundary is
+    too smooth to follow a tilted plate), else to the band itself. Without a usable band: the top band,
+    level.
+    """
+    points = np.zeros((len(module_masks), 2))
+    angles = np.zeros(len(module_masks))
+    gray = dark = None
+    if image is not None:
+        gray = image.astype(np.float32).mean(-1)
+        dark = plate_dark_frac * float(np.median(background_color(image)))
+    for i, mask in enumerate(module_masks):
+        ys, xs = np.nonzero(mask)
+        if len(xs) == 0:
+            continue
+        band = None
+        if i > 0 and module_masks[i - 1].any():
+            dist = cv2.distanceTransform((~module_masks[i - 1]).astype(np.uint8), cv2.DIST_L2, 3)[ys, xs]
+            near = dist <= dist.min() + band_px
+            if near.sum() >= 5:
+                band = near
+                fitted = None if gray is None else plate_angle(gray, module_masks[i - 1], mask, 2 * band_px, dark)
+                angles[i] = principal_angle(ys[near], xs[near]) if fitted is None else fitted
+        if band is None:
+            band = ys <= ys.min() + band_px
+        points[i] = xs[band].mean(), ys[band].mean()
+    return points, angles
+
+
+def canonical_matrix(point: np.ndarray, angle: float, window_px: float, size: int, base_y: float) -> np.ndarray:
+    """2×3 affine: image → patch, rotating by −angle about `point`, which lands at (size/2, base_y·size)."""
+    s = size / window_px
+    c, sn = math.cos(angle), math.sin(angle)
+    rot = s * np.array([[c, sn], [-sn, c]])
+    offset = np.array([size / 2.0, base_y * size]) - rot @ np.asarray(point, float)
+    return np.hstack([rot, offset[:, None]])
+
+
+def canonical_matrices(module_masks: np.ndarray, cfg: FrameConfig, size: int,
+                       image: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2, 3) image → canonical patch affines for modules ordered top to bottom (`image`: fit the plates)."""
+    height = module_masks.shape[1]
+    if cfg.image_height is not None and height != cfg.image_height:
+        raise ValueError(f"canonical frame was defined on {cfg.image_height}-px-high images, this one is {height} px "
+                         "high: the fixed scale would not match (retrain on this camera)")
+    window_px = cfg.window_frac * height
+    points, angles = module_bases(module_masks, cfg.band_frac * window_px, image, cfg.plate_dark_frac)
+    return np.stack([canonical_matrix(p, a, window_px, size, cfg.base_y) for p, a in zip(points, angles, strict=True)])
+
+
+def keep_masks(module_masks: np.ndarray, mats: np.ndarray, cfg: FrameConfig, size: int) -> np.ndarray:
+    """(N, S, S) bool: each module's own instance mask in its patch, grown by `keep_dilate_frac`."""
+    kernel = _disk(cfg.keep_dilate_frac * size)
+    return np.stack([cv2.dilate(cv2.warpAffine(m.astype(np.uint8), a, (size, size), flags=cv2.INTER_NEAREST,
+                                               borderMode=cv2.BORDER_CONSTANT, borderValue=0), kernel) > 0
+                     for m, a in zip(module_masks, mats, strict=True)]).reshape(len(mats), size, size)
+
+
+def canonical_patches(image: np.ndarray, mats: np.ndarray, keep: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8: the image cut with each module's canonical affine, everything outside the module's
+    own (grown) mask blended into the background colour, so neighbours never show."""
+    size = keep.shape[-1]
+    bg = tuple(float(c) for c in background)
+    out = np.empty((len(mats), size, size, 3), np.uint8)
+    for i, a in enumerate(mats):
+        crop = cv2.warpAffine(image, a, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=bg)
+        alpha = cv2.GaussianBlur(keep[i].astype(np.float32), (5, 5), 0)[..., None]  # a soft edge, no hard seam
+        out[i] = np.clip(alpha * crop + (1 - alpha) * np.asarray(background, float), 0, 255).round().astype(np.uint8)
+    return out
+
+
+def warp_maps(maps: np.ndarray, module_masks: np.ndarray, cfg: FrameConfig, size: int,
+              image: np.ndarray | None = None) -> np.ndarray:
+    """Cut an image-sized label map (H, W) into each module's canonical patch, nearest neighbour: (N, S, S)."""
+    mats = canonical_matrices(module_masks, cfg, size, image)
+    return np.stack([cv2.warpAffine(maps.astype(np.uint8), m, (size, size), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0) for m in mats])
+
+
+def silhouettes(module_masks: np.ndarray, cfg: FrameConfig, size: int, image: np.ndarray | None = None
+                ) -> np.ndarray:
+    """(N, 1, S, S) bool: each module's own instance mask in its canonical patch (a second view's channel)."""
+    if len(module_masks) == 0:
+        return np.zeros((0, 1, size, size), bool)
+    mats = canonical_matrices(module_masks, cfg, size, image)
+    return np.stack([cv2.warpAffine(m.astype(np.uint8), a, (size, size), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+                     for m, a in zip(module_masks, mats, strict=True)])[:, None]

@@ -1,0 +1,90 @@
+"""Stage `capture_side`: the grid and pose sets again, seen by the second (side) camera.
+
+    python -m src.stages.capture_side --out data/capture_side [--params params.yaml]
+
+The same plans as `capture` (voltages, seeds; params.yaml `capture`), on the rig with the overrides of
+`capture_side` (the sim's `camera.side_view=true`); each sample keeps its id and stores the side image
+and its label map (LabelMe JSON beside the pose images, for the side module segmenter). Depth
+bending, nearly invisible to the front camera, is in the side camera's image plane. Resumable like
+`capture`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from src.config import load_params, load_rig_config
+from src.data.capture import capture_set, config_hash, grid_plan, pose_plan
+from src.rig import Frame, Rig, make_rig
+
+log = logging.getLogger("capture_side")
+
+
+class ViewOf:
+    """A rig whose captures are one of its extra views (what `capture_set` stores is `frame.image`)."""
+
+    def __init__(self, rig: Rig, view: str) -> None:
+        self.rig, self.view = rig, view
+
+    def reseed(self, seed: int | list[int]) -> None:
+        self.rig.reseed(seed)
+
+    def step(self, volts: np.ndarray) -> Frame:
+        f = self.rig.step(volts)
+        if self.view not in f.views:
+            raise ValueError(f"capture_side: the rig renders no {self.view!r} view (views: {sorted(f.views)}); "
+                             "enable it in capture_side.rig_overrides, e.g. camera.side_view=true")
+        return Frame(image=f.views[self.view], volts=f.volts, labels=f.view_labels.get(self.view),
+                     backbone_mm=f.backbone_mm)
+
+
+def run_capture_side(capture: dict, side: dict, out: str | Path) -> dict:
+    out = Path(out)
+    rig_cfg = load_rig_config(capture["rig"], [*capture.get("rig_overrides", []), *side["rig_overrides"]])
+    v_max, rig_hash = float(rig_cfg["v_max"]), config_hash(rig_cfg)
+    coherence = tuple(capture["pose_coherence"])
+    plans = {"grid": lambda: grid_plan(float(capture["grid_step_v"]), v_max, int(capture["seed"])),
+             "poses": lambda: pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max,
+                                        int(capture["seed"]), coherence)}
+    unknown = set(side["sets"]) - set(plans)
+    if unknown:
+        raise ValueError(f"capture_side.sets: unknown sets {sorted(unknown)} (expected some of {sorted(plans)})")
+    summary: dict = {"rig": capture["rig"], "rig_config_hash": rig_hash, "view": side["view"]}
+    with contextlib.ExitStack() as stack:
+        rigs: dict[int, ViewOf] = {}
+
+        def rig_for(n: int) -> ViewOf:
+            if n not in rigs:
+                for other in list(rigs):  # one robot on the frame at a time
+                    rigs.pop(other).rig.close()
+                rigs[n] = ViewOf(stack.enter_context(make_rig(rig_cfg, n)), side["view"])
+            return rigs[n]
+
+        for name in side["sets"]:
+            t0 = time.perf_counter()
+            summary[name] = capture_set(plans[name](), out / name, rig_for, rig_hash, annotate=name != "grid",
+                                        desc=f"{side['view']} {name}")
+            summary[f"{name}_s"] = round(time.perf_counter() - t0, 1)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="data/capture_side")
+    ap.add_argument("--params", default="params.yaml")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    summary = run_capture_side(load_params("capture", args.params), load_params("capture_side", args.params), args.out)
+    log.info("%s", json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""Stage `side_channel`: adds the side camera's module silhouette to every pair of a mask set (ours_2view).
+
+    python -m src.stages.side_channel --base data/learning/base_ours.npz --side data/capture_side/grid \
+        --models models --out data/learning/base_2view.npz --report reports/learning/side_channel.json
+
+For each pair, the same grid sample seen by the side camera (`capture_side`) goes through the side
+module segmenter (`source: oracle`: its label map); the module's instance mask, drawn in the same
+canonical frame as the front masks, becomes a 4th channel after L, C, R. Depth bending, which the
+front view barely shows, is in the side view's image plane. A sample whose side view does not show
+exactly one module is left out and listed in the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from src.config import load_params
+from src.data import atomic
+from src.data.capture import read_manifest
+from src.learning.maskset import MaskSet, load_maskset, save_maskset
+from src.perception.frames import FrameConfig, silhouettes
+from src.perception.pipeline import ModuleDetector, gt_module_masks
+from src.perception.segmenter import default_device
+
+log = logging.getLogger("side_channel")
+
+
+def add_side_channel(base: MaskSet, side_dir: Path, source: str, models: Path) -> tuple[MaskSet, dict]:
+    if "frame" not in base.meta:
+        raise ValueError("side_channel: the base set has no canonical frame (use the mask_dataset_ours set)")
+    records = {r["id"]: r for r in read_manifest(side_dir)}
+    missing = [i for i in base.ids if i not in records]
+    if missing:
+        raise FileNotFoundError(f"{side_dir}: no side capture for {len(missing)} samples, e.g. {missing[:3]} "
+                                "(run the capture_side stage)")
+    if source == "learned":
+        detector = ModuleDetector(models / "module_segmenter_side.pt", default_device())
+    elif source != "oracle":
+        raise ValueError(f"side_channel.source must be 'learned' or 'oracle', got {source!r}")
+    frame: FrameConfig | None = None
+    keep, channel, unformed = [], [], []
+    for i, sid in enumerate(tqdm(base.ids, desc="side channel", unit="img")):
+        rec = records[sid]
+        image = atomic.read_png(side_dir / rec["file"])
+        if source == "learned":
+            own = detector.detect(image)[1]
+        else:
+            own = gt_module_masks(atomic.read_png(side_dir / "labels" / rec["file"], rgb=False))
+        if len(own) != 1:
+            unformed.append({"id": sid, "why": f"{len(own)} modules in the side view"})
+            continue
+        if frame is None:
+            frame = FrameConfig.from_dict({**base.meta["frame"], "image_height": int(own.shape[1])})
+        keep.append(i)
+        channel.append(silhouettes(own, frame, base.size, image)[0])
+    keep = np.array(keep, int)
+    masks = np.concatenate([base.masks[keep], np.array(channel, bool).reshape(len(keep), 1, base.size, base.size)], 1)
+    meta = {**base.meta, "views": ["front", "side"], "side_frame": frame.as_dict() if frame else None,
+            "side_source": source}
+    out = MaskSet(masks, base.volts[keep], base.base[keep], [base.ids[i] for i in keep], meta)
+    return out, {"samples": len(base), "pairs": len(out), "unformed": len(unformed), "unformed_ids": unformed,
+                 "source": source}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base", default="data/learning/base_ours.npz")
+    ap.add_argument("--side", default="data/capture_side/grid")
+    ap.add_argument("--models", default="models")
+    ap.add_argument("--out", default="data/learning/base_2view.npz")
+    ap.add_argument("--report", default="reports/learning/side_channel.json")
+    ap.add_argument("--params", default="params.yaml")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_flush_denormal(True)
+    p = load_params("side_channel", args.params)
+    out, report = add_side_channel(load_maskset(args.base), Path(args.side), p["source"], Path(args.models))
+    save_maskset(args.out, out)
+    atomic.write_json(args.report, report)
+    print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""Canonical module frames: the plate line, rotation invariance down the chain, the box frame untouched."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from src.perception.extractor import PatchConfig
+from src.perception.frames import FrameConfig, canonical_matrices, module_bases
+from src.perception.pipeline import OraclePerception, gt_module_masks
+from src.rig import labels as L
+
+H, W = 400, 300
+LENGTH, GAP = 60.0, 4.0
+
+
+def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[float, float],
+                angle_deg: float) -> tuple[float, float]:
+    """Three 8-px-wide muscles hanging from `base` at `angle_deg` (0: straight down) and the dark plate below
+    them; returns the next module's base."""
+    a = math.radians(angle_deg)
+    down, across = np.array([-math.sin(a), math.cos(a)]), np.array([math.cos(a), math.sin(a)])
+
+    def quad(top: np.ndarray, half_width: float, length: float) -> np.ndarray:
+        end = top + length * down
+        return np.round(np.array([top - half_width * across, top + half_width * across, end + half_width * across,
+                                  end - half_width * across])).astype(np.int32)
+
+    for c, offset in enumerate((-12.0, 0.0, 12.0)):
+        poly = quad(np.array(base) + offset * across, 4.0, LENGTH)
+        cv2.fillPoly(labels, [poly], L.muscle_code(module, c))
+        cv2.fillPoly(image, [poly], (120, 80, 50))
+    plate = quad(np.array(base) + LENGTH * down, 18.0, GAP)
+    cv2.fillPoly(labels, [plate], L.PLATE + module)
+    cv2.fillPoly(image, [plate], (15, 15, 15))
+    bottom = np.array(base) + (LENGTH + GAP) * down
+    return float(bottom[0]), float(bottom[1])
+
+
+def chain(angles: list[float], base=(150.0, 60.0)) -> tuple[np.ndarray, np.ndarray]:
+    image, labels = np.full((H, W, 3), 150, np.uint8), np.zeros((H, W), np.uint8)
+    for m, a in enumerate(angles):
+        base = draw_module(image, labels, m, base, a)
+    return image, labels
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+CFG = FrameConfig(kind="canonical", window_frac=0.25, base_y=0.12, image_height=H)
+ORACLE = OraclePerception(PatchConfig(size=64))
+
+
+def test_base_line_follows_the_dark_plate_between_modules():
+    image, labels = chain([20.0, 20.0, -10.0, -10.0])  # a module's bottom plate is square to it
+    _, angles = module_bases(gt_module_masks(labels), band_px=4.0, image=image)
+    assert angles[0] == 0.0  # module 1 hangs from the level mount
+    assert math.degrees(angles[1]) == pytest.approx(20.0, abs=2.0)
+    assert math.degrees(angles[3]) == pytest.approx(-10.0, abs=2.0)
+
+
+def test_a_tilted_chain_module_looks_like_a_single_module():
+    single_img, single_lab = chain([0.0])
+    tilted_img, tilted_lab = chain([30.0, 30.0])  # module 2 hangs 30° off vertical
+    single, tilted = ORACLE.observe(single_img, single_lab, CFG), ORACLE.observe(tilted_img, tilted_lab, CFG)
+    assert single.frame == tilted.frame == "canonical" and tilted.windows is None and tilted.matrices.shape == (2, 2, 3)
+    single_box, tilted_box = ORACLE.observe(single_img, single_lab), ORACLE.observe(tilted_img, tilted_lab)
+    assert single_box.frame == "box" and single_box.windows is not None
+    for c in range(3):
+        a, b = single.masks[0, c], tilted.masks[1, c]
+        assert a.sum() > 50 and iou(a, b) > 0.7, f"channel {c}: {iou(a, b)}"
+        # the paper's box frame shows the same module rotated and rescaled (IoU ≈ 0.2 here)
+        assert iou(single_box.masks[0, c], tilted_box.masks[1, c]) < 0.4
+    # neighbours are blended away: above its base, module 2's canonical patch is background (its box patch not)
+    assert (tilted.patches[1, :2] == 150).all() and not (tilted_box.patches[1, :2] == 150).all()
+
+
+def test_canonical_frame_refuses_another_camera_height():
+    own = np.zeros((1, H + 80, W), bool)
+    own[0, 50:100, 100:140] = True
+    with pytest.raises(ValueError, match=f"{H}-px-high"):
+        canonical_matrices(own, CFG, 64)
+
+
+def test_unknown_frame_keys_and_kinds_are_named():
+    with pytest.raises(ValueError, match="window"):
+        FrameConfig.from_dict({"kind": "canonical", "window": 0.2})
+    with pytest.raises(ValueError, match="polar"):
+        FrameConfig.from_dict({"kind": "polar"})
