@@ -285,6 +285,7 @@ stages:
       controller_ours: {data: data/learning/augmented_ours.npz, y: val_mae_volts}
       controller_ours_2view: {data: data/learning/augmented_2view.npz, y: val_mae_volts}
       reconstructor: {data: data/learning/augmented.npz, y: val_iou_center}
+      reconstructor_ours: {data: data/learning/augmented_ours.npz, y: val_iou_center}
     do:
       cmd: >-
         python -m src.stages.train_controller --section ${key} --data ${item.data}
@@ -319,6 +320,7 @@ stages:
       - models/controller_ours.pt
       - models/controller_ours_2view.pt
       - models/reconstructor.pt
+      - models/reconstructor_ours.pt
       - data/learning/augmented.npz
       - data/learning/noaug.npz
       - data/learning/base_ours.npz
@@ -346,7 +348,6 @@ stages:
       - models/actuator_segmenter.pt
       - models/controller_paper.pt
       - models/controller_ours.pt
-      - models/reconstructor.pt
     params:
       - context_gap
       - smoke.context_gap
@@ -382,6 +383,7 @@ stages:
         - models/controller_ours_2view.pt
         - models/module_segmenter_side.pt
         - models/reconstructor.pt
+        - models/reconstructor_ours.pt
       params:
         - profile
         - evaluate
@@ -417,6 +419,7 @@ stages:
       - reports/learning/controller_paper_noaug.json
       - reports/learning/controller_ours.json
       - reports/learning/controller_ours_2view.json
+      - reports/learning/reconstructor_ours.json
       - reports/learning/reconstructor.json
     outs:
       - reports/summary.md:

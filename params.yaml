@@ -177,7 +177,7 @@ controller_ours_2view:     # ours with the side view's silhouettes (11 input cha
   <<: *controller_ours
   variant: ours_2view
 
-reconstructor:             # three light U-Nets, one per missing channel, on the augmented set
+reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set
   kind: reconstructor
   arch: {base: 8}          # 8-16-32 channels: ≈0.5 s per step of all three on 2 CPU cores at batch 16
   iterations: 1200
@@ -195,6 +195,9 @@ context_gap:               # chain module vs single module at equal voltages, pe
   position: 2              # the middle module: neighbours above and below
   perception: null         # null: learned; oracle: ground truth
   seed: 0
+
+reconstructor_ours:        # the same, on the canonical-frame set (ours, ours_2view)
+  <<: *reconstructor
 
 learning_metrics:
   pairs: 2000              # held-out pairs per measurement
@@ -248,10 +251,11 @@ smoke:
   controller_paper_noaug: *smoke_controller
   controller_ours: *smoke_controller
   controller_ours_2view: *smoke_controller
-  reconstructor:
+  reconstructor: &smoke_reconstructor
     iterations: 4
     batch_size: 8
     eval_every: 2
+  reconstructor_ours: *smoke_reconstructor
   learning_metrics:
     pairs: 64
   context_gap:

@@ -182,3 +182,15 @@ def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp
         current.view_labels["side"][L.module_mask(current.view_labels["side"], 1)] = 0
         out = ctl.step(current, np.full((2, 3), 2.0))
         assert out.skipped and "side view shows 1" in out.reason and np.all(out.volts == 2.0)
+
+
+def test_a_reconstructor_from_another_frame_is_refused(tmp_path):
+    from src.perception.frames import FrameConfig
+
+    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours"))
+    perception = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH),
+                                 frame=FrameConfig.from_dict(predictor.meta["frame"]))
+    with pytest.raises(ValueError, match="another frame"):
+        WholeBodyController(perception, predictor, filler=MaskFiller.load(write_reconstructor(tmp_path / "r.pt")))
+    same = write_reconstructor(tmp_path / "r2.pt", frame=predictor.meta["frame"])
+    assert WholeBodyController(perception, predictor, filler=MaskFiller.load(same)).frame.kind == "canonical"

@@ -61,10 +61,12 @@ def write_random_controller(path: Path, variant: str = "paper", seed: int = 0) -
     return path
 
 
-def write_reconstructor(path: Path, seed: int = 0) -> Path:
+def write_reconstructor(path: Path, seed: int = 0, frame: dict | None = None) -> Path:
     torch.manual_seed(seed)
     meta = {"kind": "reconstructor", "arch": {"base": 4}, "patch": PATCH, "v_max": 5.0,
             "channel_order": list(MUSCLES)}
+    if frame is not None:  # trained on canonical-frame masks
+        meta["frame"] = frame
     save_checkpoint(path, Reconstructor(4), meta)
     return path
 
@@ -95,6 +97,7 @@ def tiny_models(tmp_path_factory) -> Path:
     write_random_controller(models / "controller_ours.pt", "ours", seed=3)
     write_random_controller(models / "controller_ours_2view.pt", "ours_2view", seed=4)
     write_reconstructor(models / "reconstructor.pt")
+    write_reconstructor(models / "reconstructor_ours.pt", frame=controller_meta("ours")["frame"])
     write_untrained_segmenters(models)
     return models
 

@@ -6,3 +6,4 @@ defaults:
   - _self_
 
 checkpoint: controller_ours.pt
+reconstructor: reconstructor_ours.pt   # trained on the canonical-frame masks (the paper's is for box patches)

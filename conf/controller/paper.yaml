@@ -3,5 +3,6 @@
 kind: learned              # learned: the voltage predictor; ibvs: the model-free baseline
 checkpoint: controller_paper.pt   # under models_dir
 perception: learned        # learned: the two segmenters; oracle: the sim's ground-truth masks
-reconstruct: true          # fill a module's single missing channel with models_dir/reconstructor.pt
+reconstruct: true          # fill a module's single missing channel with the reconstructor below
+reconstructor: reconstructor.pt   # under models_dir; trained on masks in the predictor's frame
 gain: null                 # K in v <- clip(v + K (v_hat - v), 0, V_max); null: the checkpoint's (0.5)

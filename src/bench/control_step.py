@@ -3,9 +3,11 @@
 One step of the paper's controller on a sim image: perception (module segmenter, extractor, actuator
 segmenter on every patch in one batch) + reconstruction + one batched voltage-predictor pass + the
 update. `latency_ms` is the worst case: one channel of every module missing, so the reconstructor runs
-for all N; `latency_ms_no_missing_channel` skips it. Median over repeated steps after a warm-up. The
-trained segmenters are required; a controller or reconstructor checkpoint that is not there yet is
-replaced by the same architecture with random weights (same compute), and the report says so.
+for all N; `latency_ms_no_missing_channel` skips it. `latency_ms_ours` is the same worst case for
+`ours` (canonical frames: plate fits and rotated patches), when its checkpoint is there. Median over
+repeated steps after a warm-up. The trained segmenters are required; a controller or reconstructor
+checkpoint that is not there yet is replaced by the same architecture with random weights (same
+compute), and the report says so.
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ from src.control.perception import FramePerception
 from src.experiments.config import compose_config
 from src.experiments.targets import posture_volts
 from src.learning.models import Controller, MaskFiller, Reconstructor, build_predictor
+from src.perception.frames import FrameConfig
 from src.rig.sim import SimRig
 
 MODELS = ROOT / "models"
 
 
-def _predictor(patch: dict) -> tuple[Controller, str]:
-    path = MODELS / "controller_paper.pt"
+def _predictor(patch: dict, name: str = "controller_paper") -> tuple[Controller, str]:
+    path = MODELS / f"{name}.pt"
     if path.is_file():
         return Controller.load(path), str(path.relative_to(ROOT))
     arch = load_params("controller_paper", ROOT / "params.yaml")["arch"]  # the network the pipeline trains
@@ -92,13 +95,43 @@ def main(repeats: int = 5) -> None:
         plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
         parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
                          for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
+    latency_ours, ours_src = _ours_latency(thresh, cfg, postures, filler, repeats)
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
+        "latency_ms_ours": latency_ours, "controller_ours": ours_src,
         "parts_ms": parts, "images": images, "threads": torch.get_num_threads(),
         "device": str(perception.learned.device),
         "controller": predictor_src, "reconstructor": filler_src, "repeats": repeats,
         "load_average_1min": round(os.getloadavg()[0], 2),
     })
+
+
+def _ours_latency(thresh: float, cfg: dict, postures: dict, filler: MaskFiller, repeats: int
+                  ) -> tuple[dict | None, str]:
+    """Worst-case step latency of `ours` by N (None without its checkpoint)."""
+    path = MODELS / "controller_ours.pt"
+    if not path.is_file():
+        return None, "models/controller_ours.pt not there yet"
+    predictor = Controller.load(path)
+    perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
+                                 frame=FrameConfig.from_dict(predictor.meta["frame"]))
+    ctl = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench-ours")
+    out = {}
+    for n in range(1, 6):
+        pair = _pair(perception, cfg, postures, n)
+        if pair is None:
+            out[str(n)] = None
+            continue
+        (_, target), (_, current) = pair
+        ctl.set_target(target, n)
+        volts = np.zeros((n, 3))
+        for _ in range(2):
+            ctl.step(current, volts)
+        runs = [ctl.step(current, volts) for _ in range(repeats)]
+        runs = [r for r in runs if not r.skipped] or runs
+        out[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
+    return out, str(path.relative_to(ROOT))
 
 
 if __name__ == "__main__":

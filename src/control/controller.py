@@ -104,6 +104,10 @@ class WholeBodyController(VisualController):
                              f"cuts {perception.patch.size}-px patches")
         if filler is not None and abs(filler.v_max - v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: reconstructor trained for V_max = {filler.v_max} V, not {v_max}")
+        if filler is not None and filler.meta.get("frame") != predictor.meta.get("frame"):
+            raise ValueError(f"controller {name!r}: its reconstructor was trained on masks in another frame "
+                             f"({(filler.meta.get('frame') or {'kind': 'box'})['kind']}) than its voltage predictor "
+                             f"({(predictor.meta.get('frame') or {'kind': 'box'})['kind']})")
         if drop_channel is not None and drop_channel not in range(3):
             raise ValueError(f"drop_channel must be 0..2 ({'/'.join(MUSCLES)}), got {drop_channel!r}")
         super().__init__(perception, v_max, name)

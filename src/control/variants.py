@@ -1,6 +1,6 @@
 """Controller variants are configuration (conf/controller/*.yaml): this turns one into a controller.
 
-    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, gain)
+    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
 Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
@@ -20,7 +20,7 @@ from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
 
 KEYS = {
-    "learned": {"kind", "checkpoint", "perception", "reconstruct", "gain"},
+    "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 
@@ -57,7 +57,8 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         predictor = Controller.load(models / variant["checkpoint"])
         # the predictor's patches must be cut the way its training patches were: the checkpoint says how
         patch = PatchConfig.from_dict(predictor.meta["patch"])
-        filler = MaskFiller.load(models / "reconstructor.pt") if variant["reconstruct"] else None
+        filler = MaskFiller.load(models / variant.get("reconstructor", "reconstructor.pt")) \
+            if variant["reconstruct"] else None
         frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # masks cut the way its training masks were
         side = predictor.meta.get("side_frame")  # trained with the side camera's silhouettes (ours_2view)
         side_frame = FrameConfig.from_dict(side) if side else None

@@ -162,7 +162,7 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     """SPEC §5, row by row: the paper's figure, ours, the criterion and whether it is met."""
     st, rep, abl, pert, pay, ml = (exps.get(k) for k in ("structural", "repeatability", "ablation", "perturbation",
                                                          "payload", "mask_loss"))
-    rows = ["| what | paper | ours (this rig) | criterion | verdict |", "|---|---|---|---|---|"]
+    rows = ["| what | paper | this rig, `paper` variant | criterion | verdict |", "|---|---|---|---|---|"]
     # 5-module final error
     n5, r5 = top(st, PAPER)
     ok = None if r5 is None else r5["final_nmse_mean"] <= 0.4 + TOL
@@ -242,9 +242,10 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
                                                      "mask_loss"))
     ours, paper = finals_by_n(st, OURS), finals_by_n(st, PAPER)
     rows = ["| target | ours | paper | criterion | verdict |", "|---|---|---|---|---|"]
-    r1 = ours.get(1)
-    rows.append(f"| N = 1 final NMSE | {fmt(r1, 3)} | {fmt(paper.get(1), 3)} | ≤ 0.05 | "
-                f"{verdict(None if r1 is None else r1 <= 0.05)} |")
+    r1, floor = ours.get(1), result(st, OURS, 1)
+    floor = None if floor is None else floor["noise_floor_nmse_mean"]
+    rows.append(f"| N = 1 final NMSE (the metric's noise floor here: {fmt(floor, 3)}) | {fmt(r1, 3)} | "
+                f"{fmt(paper.get(1), 3)} | ≤ 0.05 | {verdict(None if r1 is None else r1 <= 0.05)} |")
     common = sorted(n for n in set(ours) & set(paper) if n >= 2)
     below = {n: 1 - ours[n] / paper[n] for n in common if paper[n] > 0}
     listed = ", ".join(f"N={n}: {100 * b:.0f} %" for n, b in below.items()) or "–"

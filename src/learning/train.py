@@ -135,6 +135,8 @@ def _setup(cfg: dict, data: Path) -> tuple[MaskSet, np.ndarray, np.ndarray, dict
     meta = {"kind": cfg["kind"], "arch": dict(cfg["arch"]), "patch": ms.meta["patch"], "v_max": float(ms.meta["v_max"]),
             "channel_order": list(MUSCLES), "trained_on": data.name,
             "split": {"val_fraction": float(cfg["val_fraction"]), "seed": int(cfg["split_seed"])}}
+    if "frame" in ms.meta:  # canonical module frames (ours); absent: the paper's box frame
+        meta["frame"] = ms.meta["frame"]
     return ms, train_idx, val_idx, meta
 
 
@@ -163,8 +165,6 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
     v_max = meta["v_max"]
     meta |= {"variant": cfg["variant"], "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
              "augmentation": ms.meta.get("augmentation")}
-    if "frame" in ms.meta:  # canonical module frames (ours); absent: the paper's box frame
-        meta["frame"] = ms.meta["frame"]
     if ms.masks.shape[1] != 3:  # a second view's channel after L, C, R (ours_2view)
         meta |= {"mask_channels": int(ms.masks.shape[1]), "views": ms.meta["views"],
                  "side_frame": ms.meta["side_frame"]}

@@ -32,7 +32,8 @@ log = logging.getLogger("context_gap")
 
 
 def variant(checkpoint: str) -> dict:
-    return {"kind": "learned", "checkpoint": checkpoint, "perception": "learned", "reconstruct": True, "gain": None}
+    """A learned controller without reconstruction: a pair whose masks miss a channel shows that as error."""
+    return {"kind": "learned", "checkpoint": checkpoint, "perception": "learned", "reconstruct": False, "gain": None}
 
 
 def delta(ctrl: WholeBodyController, current, target, volts: np.ndarray, module: int) -> np.ndarray | None:

@@ -72,11 +72,16 @@ def main(argv: list[str] | None = None) -> None:
             anchors, partners = PairSampler(idx, ms.volts, ms.base, 1.0, near["radius_v"])(rng, n)
             metrics[f"controller_{variant}_val_near{suffix or '_clean'}_pairs"] = \
                 evaluate_controller(ctrl, ms, anchors, partners, int(p["seed"]))
-    filler = MaskFiller.load(models / "reconstructor.pt", device)
-    idx = held_out(augmented, filler.meta)
-    sel = rng.choice(idx, min(int(p["pairs"]), len(idx)), replace=False)
-    scores = reconstruction_scores(filler, augmented.masks[sel], augmented.volts[sel])
-    metrics["reconstructor_val_iou"], metrics["reconstructor_val_dice"] = scores["iou"], scores["dice"]
+    for name, ms_path in (("reconstructor", data / "augmented.npz"),
+                          ("reconstructor_ours", data / "augmented_ours.npz")):
+        if not (models / f"{name}.pt").is_file() or not ms_path.is_file():
+            continue
+        filler = MaskFiller.load(models / f"{name}.pt", device)
+        ms = augmented if name == "reconstructor" else load_maskset(ms_path)
+        idx = held_out(ms, filler.meta)
+        sel = rng.choice(idx, min(int(p["pairs"]), len(idx)), replace=False)
+        scores = reconstruction_scores(filler, ms.masks[sel], ms.volts[sel])
+        metrics[f"{name}_val_iou"], metrics[f"{name}_val_dice"] = scores["iou"], scores["dice"]
     metrics["anchor_dependence_volts"] = {k: metrics[f"{k}_val_clean_pairs"]["anchor_dependence_volts"]
                                           for k in ("controller", "controller_noaug", "controller_ours",
                                                     "controller_ours_2view") if f"{k}_val_clean_pairs" in metrics}
@@ -85,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
             metrics["anchor_dependence_volts"][f"{k}_near_pairs"] = \
                 metrics[f"{k}_val_near_clean_pairs"]["anchor_dependence_volts"]
     for section in ("controller_paper", "controller_paper_noaug", "controller_ours", "controller_ours_2view",
-                    "reconstructor"):
+                    "reconstructor", "reconstructor_ours"):
         train_report = Path(args.reports) / f"{section}.json"
         timing[section] = json.loads(train_report.read_text())["train_s"] if train_report.exists() else None
     metrics["training_time_s"] = timing
