@@ -123,7 +123,9 @@ def test_user_target_image(tiny_models, tmp_path, clean_cfg):
     cfg = experiment_config("structural", tiny_models, tmp_path / "out", f"target.image={tmp_path / 'target.png'}",
                             f"target.labels={tmp_path / 'target_labels.png'}")
     m = run_experiment(cfg)
-    assert set(m["results"]["paper"]) == {"3"} and m["runs_finished"] == 1
+    assert set(m["results"]["paper"]) == {"3"} and m["runs_finished"] == 2  # ours and paper
+    assert [f["run"].split("_n")[0] for f in m["failed_runs"]] == ["ours_2view"]  # a file has no side view
+    assert "side view" in m["failed_runs"][0]["error"]
     assert m["results"]["paper"]["3"]["final_tip_error_mm_mean"] is None  # no ground truth for a file target
     assert m["noise_floor_mse"] == {}
     # the learned perception (here: untrained segmenters that find nothing) must say so, not guess
@@ -146,7 +148,7 @@ def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_pa
         return rigs[-1]
 
     cfg = experiment_config("structural", tiny_models, tmp_path / "out", "exp.module_counts=[2]",
-                            "exp.postures=[rightward,leftward]", "steps=4", "max_skipped_steps=2")
+                            "exp.postures=[rightward,leftward]", "steps=4", "max_skipped_steps=2", "variants=[paper]")
     with pytest.raises(ExperimentError, match="1 of 2 runs failed"):
         run_experiment(cfg, rig_factory=factory, raise_on_failure=True)
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
@@ -175,7 +177,7 @@ def test_rig_vents_when_interrupted_mid_experiment(tiny_models, tmp_path, clean_
         rigs.append(Interrupted(cfg, n))
         return rigs[-1]
 
-    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "steps=6")
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "steps=6", "variants=[paper]")
     with pytest.raises(error):
         run_experiment(cfg, rig_factory=factory)
     rig = rigs[0]
@@ -190,7 +192,7 @@ def test_partial_results_survive_a_kill(tiny_models, tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "src.run_experiment", "exp=structural", f"models_dir={tiny_models}",
            f"out_dir={out}", "perception=oracle", "steps=30", "tracking=false", "exp.module_counts=[1]",
-           "exp.postures=[rightward,leftward]", "exp.variants.paper.reconstruct=false"]
+           "exp.postures=[rightward,leftward]", "exp.variants.paper.reconstruct=false", "variants=[paper]"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     second = out / "runs" / "paper_n1_leftward_t0" / "steps.csv"
@@ -269,5 +271,5 @@ def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_modul
     actual = np.array([[0.0, 0.0, 0.0], [3.0, 12.0, -104.0]])  # the camera looks along +y
     plane, depth = tip_error_split_mm(target, actual)
     assert plane == pytest.approx(5.0) and depth == pytest.approx(12.0)
-    assert module_volt_errors("1.0;2.0;3.0;0.0;0.0;0.0", "1.0;2.0;4.0;3.0;3.0;3.0") == [pytest.approx(1 / 3), 3.0]
+    assert module_volt_errors("1.0;2.0;3.0;0.0;0.0;0.0", "1.0;2.0;4.0;3.0;3.0;3.0") == [0.333, 3.0]  # rounded
     assert module_volt_errors("", "1;2;3") is None

@@ -14,6 +14,10 @@ from src.rig.base import Frame
 PERCEPTION_KINDS = ("learned", "oracle")
 
 
+class MissingViewError(ValueError):
+    """A frame lacks a camera view the perception needs (a target image from a file has no side view)."""
+
+
 class FramePerception:
     """One `observe(frame)` for both kinds; `patch` is how module patches are cut (oracle; the learned
     chain takes it from the actuator checkpoint), `module_score_thresh` the learned chain's run-time
@@ -68,7 +72,8 @@ class FramePerception:
 
     def _side_module_masks(self, frame: Frame) -> np.ndarray:
         if "side" not in frame.views:
-            raise ValueError("this controller needs the side view: the sim renders it with camera.side_view=true")
+            raise MissingViewError("this controller needs the side view, the image has none (the sim renders it with "
+                                   "camera.side_view=true; a target image from a file has only the front view)")
         if self.side is not None:
             return self.side.detect(frame.views["side"])[1]
         labels = frame.view_labels.get("side")

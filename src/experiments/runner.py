@@ -25,6 +25,7 @@ import numpy as np
 from src.config import deep_merge
 from src.control import ModuleCountError, TargetError, VisualController, build_controller, run_episode
 from src.control.loop import StepRecord, vent_quietly
+from src.control.perception import MissingViewError
 from src.experiments import metrics as M
 from src.experiments import plots
 from src.experiments.outputs import ExperimentOutputs, safe_name
@@ -82,6 +83,9 @@ def validate(cfg: dict) -> None:
         raise ValueError(f"{where}: trials must be a positive integer, got {exp['trials']!r}")
     if not exp["variants"]:
         raise ValueError(f"{where}: no controller variants")
+    chosen = cfg.get("variants")
+    if chosen is not None and (not chosen or set(chosen) - set(exp["variants"])):
+        raise ValueError(f"variants: {chosen!r} must name some of {where}'s variants ({sorted(exp['variants'])})")
     if not exp["conditions"]:
         raise ValueError(f"{where}: no conditions (use nominal: {{}})")
     for name, cond in exp["conditions"].items():
@@ -275,7 +279,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
         probes = episode.probe_captures
-    except (ModuleCountError, TargetError) as e:
+    except (ModuleCountError, TargetError, MissingViewError) as e:
         status, error = "failed", str(e)
         log.error("run %s failed: %s", spec.run_id, e)
     except BaseException as e:  # Ctrl-C, SIGTERM, a rig fault: keep a record, then stop the experiment
@@ -400,9 +404,10 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     v_max = float(cfg["rig"]["v_max"])
     drop = MUSCLES.index(exp["mask_drop"]["channel"]) if exp["mask_drop"] else None
     cache: dict = {}
+    chosen = cfg.get("variants") or list(exp["variants"])  # `variants=[paper]` runs only those
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
                                           perception=cfg["perception"], drop_channel=drop, cache=cache)
-                   for name, variant in exp["variants"].items()}
+                   for name, variant in exp["variants"].items() if name in chosen}
     if any(getattr(c.perception, "uses_side", False) for c in controllers.values()):
         cfg = with_side_view(cfg)
     targets = plan_targets(cfg, controllers)
