@@ -1,8 +1,8 @@
 # The baseline a lab would otherwise use (model-free IBVS with a Broyden-estimated Jacobian) beside
-# the paper's controller: same targets, same rig, same number of control steps. The baseline also
+# the paper's controller: same targets, same rig, same number of control steps (`ours` on the same
+# targets: the structural experiment; the summary puts them side by side). The baseline also
 # spends 3N probe captures before its first step (reported).
 defaults:
-  - /controller@variants.ours: ours
   - /controller@variants.paper: paper
   - /controller@variants.ibvs_broyden: ibvs_broyden
   - _self_

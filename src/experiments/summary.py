@@ -265,6 +265,12 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
     rows.append(f"| goal: N = 5 tip error, two views | ours_2view {fmt(tip5(OURS_2VIEW), 1)} mm (ours, one view: "
                 f"{fmt(tip5(OURS), 1)} mm) | {fmt(tip5(PAPER), 1)} mm | ≤ 50 mm with two views | "
                 f"{verdict(None if tip5(OURS_2VIEW) is None else tip5(OURS_2VIEW) <= 50)} |")
+    ibvs = finals_by_n(exps.get("baseline"), "ibvs_broyden")
+    common = sorted(set(ours) & set(ibvs))
+    if common:
+        listed = ", ".join(f"N={n}: {fmt(ours[n])} vs {fmt(ibvs[n])}" for n in common)
+        rows.append(f"| ours (structural) vs the IBVS baseline (same targets) | {listed} | – | reported: ours lower "
+                    f"for {sum(ours[n] < ibvs[n] for n in common)} of {len(common)} module counts | – |")
     nr, rr = top(rep, OURS)
     rows.append(f"| repeatability (N={nr}, twisted) | {pm(rr, nd=3)} | {pm(top(rep, PAPER)[1], nd=3)} | std ≤ 0.03 | "
                 f"{verdict(None if rr is None else rr['final_nmse_std'] <= 0.03)} |")

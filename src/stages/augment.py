@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> None:
         unions, angle_errors, mask_counts = chain_module_unions(
             Path(args.poses), PatchConfig.from_dict(base.meta["patch"]), frame, detector)
         downstream = [u for pos, us in unions.items() if pos >= 1 for u in us]
-        single = geometry_stats([m.any(0) for m in base.masks])
+        single = geometry_stats([m[:3].any(0) for m in base.masks])  # L/C/R only (a 2-view set has a 4th)
         measured = geometry_stats(downstream)
         report["measured"] = {"frame": frame.kind, "single_module_grid": single, "chain_modules_2_to_N": measured,
                               "by_chain_position": {str(pos + 1): geometry_stats(us)["tilt_deg"]
