@@ -337,6 +337,8 @@ def test_interrupt_during_a_control_loop_ends_with_a_vent(emulated, signum, exc)
     steps = 0
     try:
         with pytest.raises(exc), emulated as rig:
+            rig.step(rng.uniform(0.5, 5.0, size=6))  # one step first: a loaded machine may need > 0.3 s for it
+            steps += 1
             timer = interrupt_main_after(0.3, signum)
             deadline = time.monotonic() + 20.0
             while time.monotonic() < deadline:
