@@ -95,7 +95,7 @@ def main(repeats: int = 5) -> None:
         plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
         parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
                          for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
-    latency_ours, ours_src = _ours_latency(thresh, cfg, postures, filler, repeats)
+    latency_ours, ours_src = _ours_latency(thresh, cfg, postures, repeats)
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
         "latency_ms_ours": latency_ours, "controller_ours": ours_src,
@@ -106,13 +106,12 @@ def main(repeats: int = 5) -> None:
     })
 
 
-def _ours_latency(thresh: float, cfg: dict, postures: dict, filler: MaskFiller, repeats: int
-                  ) -> tuple[dict | None, str]:
-    """Worst-case step latency of `ours` by N (None without its checkpoint)."""
-    path = MODELS / "controller_ours.pt"
-    if not path.is_file():
-        return None, "models/controller_ours.pt not there yet"
-    predictor = Controller.load(path)
+def _ours_latency(thresh: float, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
+    """Worst-case step latency of `ours` by N (None without its checkpoints)."""
+    path, filler_path = MODELS / "controller_ours.pt", MODELS / "reconstructor_ours.pt"
+    if not (path.is_file() and filler_path.is_file()):
+        return None, "models/controller_ours.pt or reconstructor_ours.pt not there yet"
+    predictor, filler = Controller.load(path), MaskFiller.load(filler_path)
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
                                  actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
                                  frame=FrameConfig.from_dict(predictor.meta["frame"]))
