@@ -295,7 +295,7 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
 
 def breakdown_table(exp: dict, series: list[str]) -> list[str]:
     """Per-module voltage error (by chain position, top first) and the tip error split by view axis."""
-    lines = ["| series | N | |v − v_target| per module, V (top → tip) | tip error mm: image plane | depth |",
+    lines = ["| series | N | mean abs(v − v_target) per module, V (top → tip) | tip error mm: image plane | depth |",
              "|---|---|---|---|---|"]
     for s in series:
         for n in sorted(int(k) for k in exp["metrics"]["results"].get(s, {})):
