@@ -58,7 +58,7 @@ class FramePerception:
     def observe(self, frame: Frame) -> Observation:
         obs = self._observe_front(frame)
         if self.uses_side:
-            side = self._side_module_masks(frame)
+            side = self._side_module_masks(frame, obs.n_modules)
             obs.side_masks = silhouettes(side, self.side_frame, self.patch.size, frame.views["side"])
         return obs
 
@@ -70,12 +70,14 @@ class FramePerception:
                              "a target image from a file needs target.labels=PATH")
         return self.oracle.observe(frame.image, frame.labels, self.frame)
 
-    def _side_module_masks(self, frame: Frame) -> np.ndarray:
+    def _side_module_masks(self, frame: Frame, n_front: int) -> np.ndarray:
+        """The side view's module masks; the front view sets the count, so only its best `n_front` are kept
+        (a bent chain seen from the side can raise a stray half-module proposal)."""
         if "side" not in frame.views:
             raise MissingViewError("this controller needs the side view, the image has none (the sim renders it with "
                                    "camera.side_view=true; a target image from a file has only the front view)")
         if self.side is not None:
-            return self.side.detect(frame.views["side"])[1]
+            return self.side.detect(frame.views["side"], keep=n_front)[1]
         labels = frame.view_labels.get("side")
         if labels is None:
             raise ValueError("perception=oracle needs the side view's ground-truth labels (the sim gives them)")

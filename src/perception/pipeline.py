@@ -69,16 +69,18 @@ class ModuleDetector:
         self.model, self.cfg = load_segmenter(ckpt, device)
         self.score = float(score_thresh if score_thresh is not None else self.cfg["score_thresh"])
 
-    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detect(self, image: np.ndarray, keep: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom.
 
         Masks are made disjoint (each pixel goes to the module of highest probability above 0.5), so two
         neighbours meet along one line: the plate between them, which the canonical frame is fitted to.
+        `keep`: at most this many modules, the best-scoring (a second view whose module count the front
+        view has already set).
         """
         det = predict(self.model, [image], self.device)[0]
         confident = det["scores"] >= self.score
         boxes, scores, probs = det["boxes"][confident], det["scores"][confident], det["masks"][confident]
-        kept = suppress_contained(boxes, scores)
+        kept = suppress_contained(boxes, scores)[:keep]  # best first
         boxes, probs = boxes[kept], probs[kept]
         order = sort_top_to_bottom(boxes)
         boxes, probs = boxes[order], probs[order]
