@@ -89,3 +89,23 @@ def test_unknown_frame_keys_and_kinds_are_named():
         FrameConfig.from_dict({"kind": "canonical", "window": 0.2})
     with pytest.raises(ValueError, match="polar"):
         FrameConfig.from_dict({"kind": "polar"})
+
+
+def test_module_detector_keeps_the_best_n_and_makes_masks_disjoint(tmp_path, monkeypatch):
+    import src.perception.pipeline as pipeline
+    from tests.test_experiments_support import write_untrained_segmenters
+
+    write_untrained_segmenters(tmp_path)  # a real checkpoint; its predictions are replaced below
+
+    probs = np.zeros((3, 40, 20), np.float32)
+    probs[0, 2:14], probs[1, 12:26], probs[2, 24:38] = 0.9, 0.8, 0.95  # rows overlap at 12-13 and 24-25
+    boxes = np.array([[0, 2, 20, 14], [0, 12, 20, 26], [0, 24, 20, 38]], float)
+    det = {"boxes": boxes, "scores": np.array([0.99, 0.75, 0.98]), "labels": np.ones(3, int), "masks": probs}
+    monkeypatch.setattr(pipeline, "predict", lambda model, images, device: [det])
+    detector = pipeline.ModuleDetector(tmp_path / "module_segmenter.pt", "cpu", score_thresh=0.5)
+    boxes_all, masks_all = detector.detect(np.zeros((40, 20, 3), np.uint8))
+    assert len(masks_all) == 3 and not (masks_all.sum(0) > 1).any()  # disjoint
+    assert not masks_all[1, 24:26].any()  # the overlap goes to the more probable module
+    kept_boxes, kept = detector.detect(np.zeros((40, 20, 3), np.uint8), keep=2)
+    assert len(kept) == 2 and kept_boxes[:, 1].tolist() == [2.0, 24.0]  # the best two, top to bottom
+    assert kept[1, 24:26].all()
