@@ -63,6 +63,17 @@ def _pair(perception: FramePerception, cfg: dict, postures: dict, n: int) -> tup
     return None
 
 
+def _timed_steps(ctl: WholeBodyController, target, current, n: int, repeats: int) -> list:
+    """`repeats` steps toward `target` from `current` after a warm-up; skipped steps (a noisy miscount times
+    perception only) are dropped unless every step was skipped."""
+    ctl.set_target(target, n)
+    volts = np.zeros((n, 3))
+    for _ in range(2):  # warm-up
+        ctl.step(current, volts)
+    runs = [ctl.step(current, volts) for _ in range(repeats)]
+    return [r for r in runs if not r.skipped] or runs
+
+
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
@@ -83,14 +94,8 @@ def main(repeats: int = 5) -> None:
             continue
         (target_name, target), (current_name, current) = pair
         images[str(n)] = f"target {target_name}, current {current_name}"
-        volts = np.zeros((n, 3))
-        runs = {}
-        for key, ctl in (("worst", worst), ("plain", plain)):
-            ctl.set_target(target, n)
-            for _ in range(2):  # warm-up
-                ctl.step(current, volts)
-            runs[key] = [ctl.step(current, volts) for _ in range(repeats)]
-        runs = {k: [r for r in v if not r.skipped] or v for k, v in runs.items()}  # a noisy miscount: perception only
+        runs = {key: _timed_steps(ctl, target, current, n, repeats) for key, ctl in (("worst", worst),
+                                                                                    ("plain", plain))}
         latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["worst"]), 1)
         plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
         parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
@@ -123,12 +128,7 @@ def _ours_latency(thresh: float, cfg: dict, postures: dict, repeats: int) -> tup
             out[str(n)] = None
             continue
         (_, target), (_, current) = pair
-        ctl.set_target(target, n)
-        volts = np.zeros((n, 3))
-        for _ in range(2):
-            ctl.step(current, volts)
-        runs = [ctl.step(current, volts) for _ in range(repeats)]
-        runs = [r for r in runs if not r.skipped] or runs
+        runs = _timed_steps(ctl, target, current, n, repeats)
         out[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
     return out, str(path.relative_to(ROOT))
 
