@@ -33,6 +33,23 @@ stages:
       - data/capture_side:
           persist: true   # kept across a killed run so the rerun resumes
 
+  capture_tilted:
+    # Captures the grid again, each sample on a base tilted in depth (as chain modules see theirs), for ours.
+    cmd: python -m src.stages.capture_tilted --out data/capture_tilted
+    deps:
+      - src/stages/capture_tilted.py
+      - src/data
+      - src/rig
+      - conf/rig
+    params:
+      - profile
+      - capture
+      - smoke.capture
+      - capture_tilted
+    outs:
+      - data/capture_tilted:
+          persist: true   # kept across a killed run so the rerun resumes
+
   coco:
     # Converts LabelMe annotations into COCO train/val files for a segmenter.
     foreach:
@@ -207,6 +224,30 @@ stages:
       - reports/learning/mask_dataset_ours.json:
           cache: false
 
+  mask_dataset_tilted:
+    # The canonical-frame pairs of the level grid and of the tilted-base grid in one set (ours).
+    cmd: >-
+      python -m src.stages.mask_dataset --section mask_dataset_tilted --grid data/capture/grid
+      data/capture_tilted/grid --models models --out data/learning/base_tilted.npz
+      --report reports/learning/mask_dataset_tilted.json
+    deps:
+      - src/stages/mask_dataset.py
+      - src/learning/maskset.py
+      - src/perception
+      - models/module_segmenter.pt
+      - models/actuator_segmenter.pt
+      - data/capture/grid
+      - data/capture_tilted
+    params:
+      - mask_dataset_tilted
+      - smoke.mask_dataset_tilted
+      - patches
+    outs:
+      - data/learning/base_tilted.npz
+    metrics:
+      - reports/learning/mask_dataset_tilted.json:
+          cache: false
+
   side_channel:
     # Adds the side view's module silhouette, in the same canonical frame, as a 4th channel of every pair.
     cmd: >-
@@ -254,7 +295,7 @@ stages:
   augment_canonical:
     # The same stage for canonical-frame sets: ranges measured in that frame, base lines from the learned segmenter.
     foreach:
-      augment_ours: {base: data/learning/base_ours.npz, out: data/learning/augmented_ours.npz}
+      augment_ours: {base: data/learning/base_tilted.npz, out: data/learning/augmented_ours.npz}
       augment_2view: {base: data/learning/base_2view.npz, out: data/learning/augmented_2view.npz}
     do:
       cmd: >-

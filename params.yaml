@@ -14,6 +14,10 @@ capture:
   heldout_per_n: 20        # fresh poses with their own seed, for evaluation only
   heldout_seed: 1
 
+capture_tilted:            # the grid again, each sample on a mount tilted in depth (ours); plans from `capture`
+  pitch_deg: [-30, -20, -10, 10, 20, 30]   # chain bases over the pose plan: depth tilt p99 19°, max 26°
+  seed: 0
+
 capture_side:              # the grid and poses again through the side camera (ours_2view); plans from `capture`
   rig_overrides: ["camera.side_view=true"]
   view: side
@@ -120,7 +124,7 @@ augment_none:              # the ablation's data set: the same stage, factor 1
   scale: null
   seed: 0
 
-mask_dataset_ours:         # the same pairs in canonical module frames (src/perception/frames.py)
+mask_dataset_ours: &mask_dataset_ours  # the same pairs in canonical module frames (src/perception/frames.py)
   source: learned
   frame:
     kind: canonical
@@ -128,6 +132,9 @@ mask_dataset_ours:         # the same pairs in canonical module frames (src/perc
     base_y: 0.12           # the base point sits 12 % of the side below the patch top
     band_frac: 0.05        # the base line is fitted to this band of the module's mask (of the window)
     keep_dilate_frac: 0.03 # neighbours suppressed outside the module's own instance mask grown by this
+
+mask_dataset_tilted:       # ours' training set: the level grid and the tilted-base grid (capture_tilted), same frame
+  <<: *mask_dataset_ours
 
 augment_ours: &augment_ours  # canonical frames: rotation = base-line error, scale = depth size spread
   factor: 20
@@ -236,6 +243,8 @@ smoke:
   augment_none:
     factor: 1
   mask_dataset_ours:
+    source: oracle
+  mask_dataset_tilted:
     source: oracle
   augment_ours:
     factor: 3

@@ -147,11 +147,14 @@ class SimRig(Rig):
         """(n_modules, 3) centre of each module's bottom plate, world mm."""
         return self.data.site_xpos[self._end_sites] * 1000.0
 
+    def plate_normal(self, module: int) -> np.ndarray:
+        """Unit normal (world) of `module`'s bottom plate: the base axis of the module below it."""
+        body = self._segment_body[module * self.k + self.k - 1]
+        return self.data.xmat[body].reshape(3, 3)[:, 2].copy()
+
     def bend_deg(self, module: int | None = None) -> float:
         """Angle between the base axis and the bottom-plate normal of `module` (default: the tip)."""
-        m = self.n_modules - 1 if module is None else module
-        body = self._segment_body[m * self.k + self.k - 1]
-        z_axis = self.data.xmat[body].reshape(3, 3)[:, 2]
+        z_axis = self.plate_normal(self.n_modules - 1 if module is None else module)
         return float(np.degrees(np.arccos(np.clip(z_axis[2], -1.0, 1.0))))
 
     # --- rendering ---------------------------------------------------------------------------

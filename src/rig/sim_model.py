@@ -185,6 +185,11 @@ def build_mjcf(rig_cfg: dict, n_modules: int) -> str:
             f'<geom name="g{L.OBSTACLE}_obstacle" type="box" pos="{_f(*pos)}" size="{_f(*size)}" '
             f'rgba="{ob.get("rgba", "0.25 0.42 0.7 1")}"/>'
         )
+    # A tilted base shows a single module the way a module deep in a chain sees its base (tilted in depth by
+    # the bends above it): robot.base_pitch_deg > 0 swings the free end away from the camera. The mount box
+    # stays level (tilted with the base, its face would hide the module's top). Absent or 0: the level frame.
+    pitch = float(robot.get("base_pitch_deg", 0.0))
+    base_tilt = f' euler="{_f(math.radians(pitch), 0, 0)}"' if pitch else ""
     gravity = "0 0 -9.81" if physics["gravity"] else "0 0 0"
     off = max(int(cam["width"]), int(cam["height"]))
     return f"""
@@ -209,7 +214,7 @@ def build_mjcf(rig_cfg: dict, n_modules: int) -> str:
     <camera name="front" pos="{_f(0, -d, look_z)}" xyaxes="1 0 0 0 0 1" fovy="{cam["fovy_deg"]}"/>
     {side}
     {obstacle}
-    <body name="base" pos="{_f(0, 0, BASE_Z)}">{base_sites}{robot_xml}</body>
+    <body name="base" pos="{_f(0, 0, BASE_Z)}"{base_tilt}>{base_sites}{robot_xml}</body>
   </worldbody>
   <tendon>{"".join(tendons)}</tendon>
   <actuator>{"".join(actuators)}</actuator>

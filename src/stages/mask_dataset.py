@@ -2,6 +2,8 @@
 
     python -m src.stages.mask_dataset --grid data/capture/grid --models models \
         --out data/learning/base.npz --report reports/learning/mask_dataset.json
+    python -m src.stages.mask_dataset --section mask_dataset_tilted --grid data/capture/grid \
+        data/capture_tilted/grid ...   # level and tilted-mount samples in one set
 
 Masks come from the learned perception chain (module segmenter → extractor → actuator segmenter),
 the same chain the controller sees at run time; `source: oracle` uses ground truth instead (sim).
@@ -24,7 +26,7 @@ from tqdm import tqdm
 
 from src.config import load_params
 from src.data import atomic
-from src.data.capture import read_manifest
+from src.data.capture import MANIFEST, read_manifest
 from src.learning.maskset import MaskSet, save_maskset
 from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
@@ -34,10 +36,29 @@ from src.perception.pipeline import LearnedPerception, OraclePerception
 log = logging.getLogger("mask_dataset")
 
 
-def build(grid: Path, models: Path, source: str, patches: dict, frame: dict | None = None) -> tuple[MaskSet, dict]:
-    records = read_manifest(grid)
+def grid_sources(grids: list[Path]) -> list[tuple[Path, str]]:
+    """(capture directory, id prefix) for each grid: a directory with a manifest, or one whose
+    subdirectories have them (capture_tilted's one per mount pitch; their ids get the subdirectory's name)."""
+    sources = []
+    for grid in grids:
+        if (grid / MANIFEST).exists():
+            sources.append((grid, ""))
+            continue
+        subdirs = sorted(d for d in grid.glob("*") if (d / MANIFEST).exists())
+        if not subdirs:
+            raise FileNotFoundError(f"{grid}: no grid captures ({MANIFEST} missing here and in its subdirectories)")
+        sources += [(d, f"{d.name}/") for d in subdirs]
+    return sources
+
+
+def build(grids: list[Path], models: Path, source: str, patches: dict, frame: dict | None = None
+          ) -> tuple[MaskSet, dict]:
+    """Pairs from every grid image; samples of one grid voltage (same id, e.g. level and tilted) share a base,
+    so a train/val split never puts them on both sides."""
+    sources = grid_sources(grids)
+    records = [(d, prefix, rec) for d, prefix in sources for rec in read_manifest(d)]
     if not records:
-        raise FileNotFoundError(f"{grid}: no grid captures (manifest.jsonl missing or empty)")
+        raise FileNotFoundError(f"{grids[0]}: no grid captures (manifest.jsonl missing or empty)")
     if source == "learned":
         perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt")
         patch = perception.patch
@@ -48,10 +69,13 @@ def build(grid: Path, models: Path, source: str, patches: dict, frame: dict | No
         raise ValueError(f"mask_dataset.source must be 'learned' or 'oracle', got {source!r}")
     frame_cfg = FrameConfig.from_dict(frame)
     if frame_cfg.kind != "box":  # the fixed scale is a fraction of this camera's image height
-        height = atomic.read_png(grid / records[0]["file"]).shape[0]
+        height = atomic.read_png(records[0][0] / records[0][2]["file"]).shape[0]
         frame_cfg = FrameConfig.from_dict({**frame_cfg.as_dict(), "image_height": int(height)})
     masks, volts, base, ids, unformed = [], [], [], [], []
-    for i, rec in enumerate(tqdm(records, desc="mask dataset", unit="img")):
+    base_of: dict[str, int] = {}
+    for grid, prefix, rec in tqdm(records, desc="mask dataset", unit="img"):
+        sample_id = prefix + rec["id"]
+        i = base_of.setdefault(rec["id"], len(base_of))
         image = atomic.read_png(grid / rec["file"])
         if source == "oracle":
             obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False), frame_cfg)
@@ -60,12 +84,12 @@ def build(grid: Path, models: Path, source: str, patches: dict, frame: dict | No
         if obs.n_modules != 1 or not obs.found[0].all():
             why = f"{obs.n_modules} modules detected" if obs.n_modules != 1 else \
                 f"missing {channel_names(obs.found[0])}"
-            unformed.append({"id": rec["id"], "why": why})
+            unformed.append({"id": sample_id, "why": why})
             continue
         masks.append(obs.masks[0])
         volts.append(rec["volts"][0])
         base.append(i)
-        ids.append(rec["id"])
+        ids.append(sample_id)
     meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
     if frame_cfg.kind != "box":  # no key: the paper's box frame
         meta["frame"] = frame_cfg.as_dict()
@@ -79,7 +103,8 @@ def build(grid: Path, models: Path, source: str, patches: dict, frame: dict | No
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--section", default="mask_dataset", help="params.yaml section (mask_dataset, mask_dataset_ours)")
-    ap.add_argument("--grid", default="data/capture/grid")
+    ap.add_argument("--grid", nargs="+", default=["data/capture/grid"],
+                    help="grid capture directories (or parents of several, e.g. data/capture_tilted/grid)")
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="data/learning/base.npz")
     ap.add_argument("--report", default="reports/learning/mask_dataset.json")
@@ -89,7 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_flush_denormal(True)
     p = load_params(args.section, args.params)
     patches = load_params("patches", args.params)
-    maskset, report = build(Path(args.grid), Path(args.models), p["source"], patches, p.get("frame"))
+    maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], patches, p.get("frame"))
     save_maskset(args.out, maskset)
     atomic.write_json(args.report, report)
     log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])

@@ -1,0 +1,58 @@
+"""The tilted-base grid (ours): pitch assignment, the sim's tilted base, one mask set from several grids."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from src.data.capture import capture_set, grid_plan
+from src.rig.sim import SimRig
+from src.rig.sim_model import build_mjcf
+from src.stages.capture_tilted import assign_pitches, pitch_dir
+from src.stages.mask_dataset import build
+
+
+def tilted(cfg: dict, pitch: float) -> dict:
+    cfg = copy.deepcopy(cfg)
+    cfg["robot"]["base_pitch_deg"] = pitch
+    return cfg
+
+
+def test_every_pitch_is_drawn_equally_often_and_reproducibly():
+    a = assign_pitches(1331, [-30, -20, -10, 10, 20, 30], seed=0)
+    counts = np.unique(a, return_counts=True)[1]
+    assert counts.max() - counts.min() <= 1 and len(counts) == 6
+    assert np.array_equal(a, assign_pitches(1331, [-30, -20, -10, 10, 20, 30], seed=0))
+    assert not np.array_equal(a, assign_pitches(1331, [-30, -20, -10, 10, 20, 30], seed=1))
+    with pytest.raises(ValueError, match="pitch_deg"):
+        assign_pitches(10, [], seed=0)
+
+
+def test_a_level_base_leaves_the_model_untouched_and_a_pitch_swings_the_end_in_depth(clean_cfg):
+    assert build_mjcf(tilted(clean_cfg, 0.0), 2) == build_mjcf(clean_cfg, 2)
+    volts = np.array([[1.0, 2.0, 3.0]])
+    ends = {}
+    for pitch in (-20.0, 0.0, 20.0):
+        with SimRig(tilted(clean_cfg, pitch), 1) as rig:
+            rig.step(volts)
+            ends[pitch] = rig.module_ends_mm()[0]
+    # positive: the free end away from the camera (+y); the image-plane position hardly moves
+    assert ends[20.0][1] - ends[0.0][1] > 40 and ends[-20.0][1] - ends[0.0][1] < -40
+    assert abs(ends[20.0][0] - ends[0.0][0]) < 5
+
+
+def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_cfg):
+    plan = grid_plan(5.0, 5.0, 0)[:3]  # three grid voltages
+    with SimRig(clean_cfg, 1) as level:
+        capture_set(plan, tmp_path / "grid", lambda n: level, "level")
+    with SimRig(tilted(clean_cfg, 20.0), 1) as rig:
+        capture_set(plan[1:], tmp_path / "tilted" / pitch_dir(20.0), lambda n: rig, "tilted")
+    frame = {"kind": "canonical", "window_frac": 0.18, "base_y": 0.12, "band_frac": 0.05, "keep_dilate_frac": 0.03}
+    maskset, report = build([tmp_path / "grid", tmp_path / "tilted"], tmp_path, "oracle", {"size": 96, "margin": 0.15, "feather": 0.12}, frame)
+    assert report["samples"] == 5 and report["unformed"] == 0
+    assert maskset.ids == ["grid_00000", "grid_00001", "grid_00002", "pitch_+20/grid_00001", "pitch_+20/grid_00002"]
+    assert maskset.base.tolist() == [0, 1, 2, 1, 2]
+    assert np.allclose(maskset.volts[3], maskset.volts[1])
+    assert (maskset.masks[3] != maskset.masks[1]).any()  # the tilt shows
+    with pytest.raises(FileNotFoundError, match="manifest"):
+        build([tmp_path / "nothing"], tmp_path, "oracle", {"size": 96, "margin": 0.15, "feather": 0.12}, frame)
