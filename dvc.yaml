@@ -203,17 +203,20 @@ stages:
           cache: false
 
   mask_dataset_ours:
-    # The same grid pairs drawn in canonical module frames (level base, fixed scale, neighbours suppressed).
+    # The level and the tilted-base grid pairs in canonical module frames (level base, fixed scale, neighbours suppressed).
     cmd: >-
-      python -m src.stages.mask_dataset --section mask_dataset_ours --grid data/capture/grid --models models
-      --out data/learning/base_ours.npz --report reports/learning/mask_dataset_ours.json
+      python -m src.stages.mask_dataset --section mask_dataset_ours --grid data/capture/grid
+      data/capture_tilted/grid --models models --out data/learning/base_ours.npz
+      --report reports/learning/mask_dataset_ours.json
     deps:
       - src/stages/mask_dataset.py
+      - src/data/capture.py
       - src/learning/maskset.py
       - src/perception
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
       - data/capture/grid
+      - data/capture_tilted
     params:
       - mask_dataset_ours
       - smoke.mask_dataset_ours
@@ -224,42 +227,21 @@ stages:
       - reports/learning/mask_dataset_ours.json:
           cache: false
 
-  mask_dataset_tilted:
-    # The canonical-frame pairs of the level grid and of the tilted-base grid in one set (ours).
-    cmd: >-
-      python -m src.stages.mask_dataset --section mask_dataset_tilted --grid data/capture/grid
-      data/capture_tilted/grid --models models --out data/learning/base_tilted.npz
-      --report reports/learning/mask_dataset_tilted.json
-    deps:
-      - src/stages/mask_dataset.py
-      - src/learning/maskset.py
-      - src/perception
-      - models/module_segmenter.pt
-      - models/actuator_segmenter.pt
-      - data/capture/grid
-      - data/capture_tilted
-    params:
-      - mask_dataset_tilted
-      - smoke.mask_dataset_tilted
-      - patches
-    outs:
-      - data/learning/base_tilted.npz
-    metrics:
-      - reports/learning/mask_dataset_tilted.json:
-          cache: false
-
   side_channel:
     # Adds the side view's module silhouette, in the same canonical frame, as a 4th channel of every pair.
     cmd: >-
       python -m src.stages.side_channel --base data/learning/base_ours.npz --side data/capture_side/grid
-      --models models --out data/learning/base_2view.npz --report reports/learning/side_channel.json
+      data/capture_tilted/side --models models --out data/learning/base_2view.npz
+      --report reports/learning/side_channel.json
     deps:
       - src/stages/side_channel.py
       - src/perception
+      - src/data/capture.py
       - src/learning/maskset.py
       - models/module_segmenter_side.pt
       - data/learning/base_ours.npz
       - data/capture_side/grid
+      - data/capture_tilted
     params:
       - side_channel
       - smoke.side_channel
@@ -295,7 +277,7 @@ stages:
   augment_canonical:
     # The same stage for canonical-frame sets: ranges measured in that frame, base lines from the learned segmenter.
     foreach:
-      augment_ours: {base: data/learning/base_tilted.npz, out: data/learning/augmented_ours.npz}
+      augment_ours: {base: data/learning/base_ours.npz, out: data/learning/augmented_ours.npz}
       augment_2view: {base: data/learning/base_2view.npz, out: data/learning/augmented_2view.npz}
     do:
       cmd: >-

@@ -16,6 +16,7 @@ capture:
 
 capture_tilted:            # the grid again, each sample on a mount tilted in depth (ours); plans from `capture`
   pitch_deg: [-30, -20, -10, 10, 20, 30]   # chain bases over the pose plan: depth tilt p99 19°, max 26°
+  side_view: true          # the same samples through the side camera too (ours_2view's 4th channel)
   seed: 0
 
 capture_side:              # the grid and poses again through the side camera (ours_2view); plans from `capture`
@@ -124,7 +125,7 @@ augment_none:              # the ablation's data set: the same stage, factor 1
   scale: null
   seed: 0
 
-mask_dataset_ours: &mask_dataset_ours  # the same pairs in canonical module frames (src/perception/frames.py)
+mask_dataset_ours:         # the same pairs in canonical module frames (src/perception/frames.py), level + tilted grid
   source: learned
   frame:
     kind: canonical
@@ -132,9 +133,6 @@ mask_dataset_ours: &mask_dataset_ours  # the same pairs in canonical module fram
     base_y: 0.12           # the base point sits 12 % of the side below the patch top
     band_frac: 0.05        # the base line is fitted to this band of the module's mask (of the window)
     keep_dilate_frac: 0.03 # neighbours suppressed outside the module's own instance mask grown by this
-
-mask_dataset_tilted:       # ours' training set: the level grid and the tilted-base grid (capture_tilted), same frame
-  <<: *mask_dataset_ours
 
 augment_ours: &augment_ours  # canonical frames: rotation = base-line error, scale = depth size spread
   factor: 20
@@ -243,8 +241,6 @@ smoke:
   augment_none:
     factor: 1
   mask_dataset_ours:
-    source: oracle
-  mask_dataset_tilted:
     source: oracle
   augment_ours:
     factor: 3

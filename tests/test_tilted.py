@@ -5,11 +5,12 @@ import copy
 import numpy as np
 import pytest
 
-from src.data.capture import capture_set, grid_plan
+from src.data.capture import ViewOf, capture_set, grid_plan
 from src.rig.sim import SimRig
 from src.rig.sim_model import build_mjcf
 from src.stages.capture_tilted import assign_pitches, pitch_dir
 from src.stages.mask_dataset import build
+from src.stages.side_channel import add_side_channel
 
 
 def tilted(cfg: dict, pitch: float) -> dict:
@@ -48,11 +49,25 @@ def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_c
     with SimRig(tilted(clean_cfg, 20.0), 1) as rig:
         capture_set(plan[1:], tmp_path / "tilted" / pitch_dir(20.0), lambda n: rig, "tilted")
     frame = {"kind": "canonical", "window_frac": 0.18, "base_y": 0.12, "band_frac": 0.05, "keep_dilate_frac": 0.03}
-    maskset, report = build([tmp_path / "grid", tmp_path / "tilted"], tmp_path, "oracle", {"size": 96, "margin": 0.15, "feather": 0.12}, frame)
+    patches = {"size": 96, "margin": 0.15, "feather": 0.12}
+    maskset, report = build([tmp_path / "grid", tmp_path / "tilted"], tmp_path, "oracle", patches, frame)
     assert report["samples"] == 5 and report["unformed"] == 0
     assert maskset.ids == ["grid_00000", "grid_00001", "grid_00002", "pitch_+20/grid_00001", "pitch_+20/grid_00002"]
     assert maskset.base.tolist() == [0, 1, 2, 1, 2]
     assert np.allclose(maskset.volts[3], maskset.volts[1])
     assert (maskset.masks[3] != maskset.masks[1]).any()  # the tilt shows
     with pytest.raises(FileNotFoundError, match="manifest"):
-        build([tmp_path / "nothing"], tmp_path, "oracle", {"size": 96, "margin": 0.15, "feather": 0.12}, frame)
+        build([tmp_path / "nothing"], tmp_path, "oracle", patches, frame)
+    # the side camera's captures of the same samples, level and tilted, give every pair its 4th channel
+    side_cfg = copy.deepcopy(clean_cfg)
+    side_cfg["camera"]["side_view"] = True
+    with SimRig(side_cfg, 1) as level:
+        capture_set(plan, tmp_path / "side_grid", lambda n: ViewOf(level, "side"), "level")
+    with pytest.raises(FileNotFoundError, match="pitch_\\+20/grid_00001"):
+        add_side_channel(maskset, [tmp_path / "side_grid"], "oracle", tmp_path)
+    with SimRig(tilted(side_cfg, 20.0), 1) as rig:
+        capture_set(plan[1:], tmp_path / "side_tilted" / pitch_dir(20.0), lambda n: ViewOf(rig, "side"), "tilted")
+    two_view, report = add_side_channel(maskset, [tmp_path / "side_grid", tmp_path / "side_tilted"], "oracle", tmp_path)
+    assert two_view.masks.shape[1] == 4 and two_view.ids == maskset.ids and report["unformed"] == 0
+    side = two_view.masks[:, 3]
+    assert side.any(axis=(1, 2)).all() and (side[3] != side[1]).any()  # the side view sees the pitch in its plane

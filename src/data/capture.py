@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from src.data import atomic
 from src.data.labelme import labelme_document, shapes_from_labels
-from src.rig.base import Rig
+from src.rig.base import Frame, Rig
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.jsonl"
@@ -150,3 +150,36 @@ def _remove_unplanned(directory: Path, ids: set[str]) -> None:
     for path in list(directory.glob("*")) + list((directory / "labels").glob("*")):
         if path.is_file() and path.name != MANIFEST and (path.name.startswith(".") or path.stem not in ids):
             path.unlink()
+
+
+def capture_sources(dirs: list[Path]) -> list[tuple[Path, str]]:
+    """(capture directory, id prefix) for each of `dirs`: a directory with a manifest, or one whose
+    subdirectories have them (capture_tilted's one per base pitch; their ids get the subdirectory's name)."""
+    sources = []
+    for grid in dirs:
+        if (grid / MANIFEST).exists():
+            sources.append((grid, ""))
+            continue
+        subdirs = sorted(d for d in grid.glob("*") if (d / MANIFEST).exists())
+        if not subdirs:
+            raise FileNotFoundError(f"{grid}: no grid captures ({MANIFEST} missing here and in its subdirectories)")
+        sources += [(d, f"{d.name}/") for d in subdirs]
+    return sources
+
+
+class ViewOf:
+    """A rig whose captures are one of its extra views (what `capture_set` stores is `frame.image`)."""
+
+    def __init__(self, rig: Rig, view: str) -> None:
+        self.rig, self.view = rig, view
+
+    def reseed(self, seed: int | list[int]) -> None:
+        self.rig.reseed(seed)
+
+    def step(self, volts: np.ndarray) -> Frame:
+        f = self.rig.step(volts)
+        if self.view not in f.views:
+            raise ValueError(f"the rig renders no {self.view!r} view (views: {sorted(f.views)}); enable it in the "
+                             "stage's rig overrides, e.g. camera.side_view=true")
+        return Frame(image=f.views[self.view], volts=f.volts, labels=f.view_labels.get(self.view),
+                     backbone_mm=f.backbone_mm)

@@ -18,31 +18,11 @@ import logging
 import time
 from pathlib import Path
 
-import numpy as np
-
 from src.config import load_params, load_rig_config
-from src.data.capture import capture_set, config_hash, grid_plan, pose_plan
-from src.rig import Frame, Rig, make_rig
+from src.data.capture import ViewOf, capture_set, config_hash, grid_plan, pose_plan
+from src.rig import make_rig
 
 log = logging.getLogger("capture_side")
-
-
-class ViewOf:
-    """A rig whose captures are one of its extra views (what `capture_set` stores is `frame.image`)."""
-
-    def __init__(self, rig: Rig, view: str) -> None:
-        self.rig, self.view = rig, view
-
-    def reseed(self, seed: int | list[int]) -> None:
-        self.rig.reseed(seed)
-
-    def step(self, volts: np.ndarray) -> Frame:
-        f = self.rig.step(volts)
-        if self.view not in f.views:
-            raise ValueError(f"capture_side: the rig renders no {self.view!r} view (views: {sorted(f.views)}); "
-                             "enable it in capture_side.rig_overrides, e.g. camera.side_view=true")
-        return Frame(image=f.views[self.view], volts=f.volts, labels=f.view_labels.get(self.view),
-                     backbone_mm=f.backbone_mm)
 
 
 def run_capture_side(capture: dict, side: dict, out: str | Path) -> dict:

@@ -9,8 +9,9 @@ grid never shows it: on the level-trained `ours`, a single module on a 20° moun
 away from the same module on the level mount. This stage captures every grid voltage once more, each
 sample on one mount pitch from `capture_tilted.pitch_deg` (seeded draw; positive swings the free end
 away from the camera), into `<out>/grid/pitch_<deg>/` with the grid's ids, noise seeds and
-resumable captures. The sim tilts its base (`robot.base_pitch_deg`); on the hardware rig the stage
-asks for the mount to be set to each pitch (a wedge under the mount).
+resumable captures; with `side_view: true` also through the side camera, into
+`<out>/side/pitch_<deg>/` (ours_2view). The sim tilts its base (`robot.base_pitch_deg`); on the
+hardware rig the stage asks for the mount to be set to each pitch (a wedge under the mount).
 
 The report (`<out>/summary.json`) also gives the depth tilt that chain module bases really show over
 the pose plan (sim ground truth), which the chosen pitches should cover.
@@ -28,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from src.config import load_params, load_rig_config
-from src.data.capture import capture_set, config_hash, grid_plan, pose_plan
+from src.config import deep_merge, load_params, load_rig_config
+from src.data.capture import ViewOf, capture_set, config_hash, grid_plan, pose_plan
 from src.rig import make_rig
 
 log = logging.getLogger("capture_tilted")
@@ -75,7 +76,7 @@ def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
     v_max = float(rig_cfg["v_max"])
     grid = grid_plan(float(capture["grid_step_v"]), v_max, int(capture["seed"]))
     pitches = assign_pitches(len(grid), [float(p) for p in tilted["pitch_deg"]], int(tilted["seed"]))
-    summary: dict = {"rig": capture["rig"], "pitch_deg": sorted(set(pitches.tolist())), "sets": {}}
+    summary: dict = {"rig": capture["rig"], "pitch_deg": sorted(set(pitches.tolist())), "sets": {}, "side_sets": {}}
     t0 = time.perf_counter()
     for pitch in summary["pitch_deg"]:
         cfg = copy.deepcopy(rig_cfg)
@@ -90,6 +91,13 @@ def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
             summary["sets"][pitch_dir(pitch)] = capture_set(plan, out / "grid" / pitch_dir(pitch),
                                                             lambda n, rig=rig: rig, config_hash(cfg),
                                                             desc=f"grid {pitch:+g}°")
+        if tilted.get("side_view"):  # the same samples through the side camera (ours_2view)
+            side_cfg = deep_merge(cfg, {"camera": {"side_view": True}})
+            with contextlib.ExitStack() as stack:
+                side = ViewOf(stack.enter_context(make_rig(side_cfg, 1)), "side")
+                summary["side_sets"][pitch_dir(pitch)] = capture_set(plan, out / "side" / pitch_dir(pitch),
+                                                                     lambda n, side=side: side, config_hash(side_cfg),
+                                                                     desc=f"side {pitch:+g}°")
     summary["grid_s"] = round(time.perf_counter() - t0, 1)
     if rig_cfg["kind"] == "sim":
         poses = pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max, int(capture["seed"]),

@@ -2,8 +2,8 @@
 
     python -m src.stages.mask_dataset --grid data/capture/grid --models models \
         --out data/learning/base.npz --report reports/learning/mask_dataset.json
-    python -m src.stages.mask_dataset --section mask_dataset_tilted --grid data/capture/grid \
-        data/capture_tilted/grid ...   # level and tilted-mount samples in one set
+    python -m src.stages.mask_dataset --section mask_dataset_ours --grid data/capture/grid \
+        data/capture_tilted/grid ...   # level and tilted-base samples in one set
 
 Masks come from the learned perception chain (module segmenter → extractor → actuator segmenter),
 the same chain the controller sees at run time; `source: oracle` uses ground truth instead (sim).
@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from src.config import load_params
 from src.data import atomic
-from src.data.capture import MANIFEST, read_manifest
+from src.data.capture import capture_sources, read_manifest
 from src.learning.maskset import MaskSet, save_maskset
 from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
@@ -36,26 +36,11 @@ from src.perception.pipeline import LearnedPerception, OraclePerception
 log = logging.getLogger("mask_dataset")
 
 
-def grid_sources(grids: list[Path]) -> list[tuple[Path, str]]:
-    """(capture directory, id prefix) for each grid: a directory with a manifest, or one whose
-    subdirectories have them (capture_tilted's one per mount pitch; their ids get the subdirectory's name)."""
-    sources = []
-    for grid in grids:
-        if (grid / MANIFEST).exists():
-            sources.append((grid, ""))
-            continue
-        subdirs = sorted(d for d in grid.glob("*") if (d / MANIFEST).exists())
-        if not subdirs:
-            raise FileNotFoundError(f"{grid}: no grid captures ({MANIFEST} missing here and in its subdirectories)")
-        sources += [(d, f"{d.name}/") for d in subdirs]
-    return sources
-
-
 def build(grids: list[Path], models: Path, source: str, patches: dict, frame: dict | None = None
           ) -> tuple[MaskSet, dict]:
     """Pairs from every grid image; samples of one grid voltage (same id, e.g. level and tilted) share a base,
     so a train/val split never puts them on both sides."""
-    sources = grid_sources(grids)
+    sources = capture_sources(grids)
     records = [(d, prefix, rec) for d, prefix in sources for rec in read_manifest(d)]
     if not records:
         raise FileNotFoundError(f"{grids[0]}: no grid captures (manifest.jsonl missing or empty)")

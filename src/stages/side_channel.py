@@ -1,7 +1,8 @@
 """Stage `side_channel`: adds the side camera's module silhouette to every pair of a mask set (ours_2view).
 
     python -m src.stages.side_channel --base data/learning/base_ours.npz --side data/capture_side/grid \
-        --models models --out data/learning/base_2view.npz --report reports/learning/side_channel.json
+        data/capture_tilted/side --models models --out data/learning/base_2view.npz \
+        --report reports/learning/side_channel.json
 
 For each pair, the same grid sample seen by the side camera (`capture_side`) goes through the side
 module segmenter (`source: oracle`: its label map); the module's instance mask, drawn in the same
@@ -23,7 +24,7 @@ from tqdm import tqdm
 
 from src.config import load_params
 from src.data import atomic
-from src.data.capture import read_manifest
+from src.data.capture import capture_sources, read_manifest
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.perception.frames import FrameConfig, silhouettes
 from src.perception.pipeline import ModuleDetector, gt_module_masks
@@ -32,14 +33,16 @@ from src.perception.segmenter import default_device
 log = logging.getLogger("side_channel")
 
 
-def add_side_channel(base: MaskSet, side_dir: Path, source: str, models: Path) -> tuple[MaskSet, dict]:
+def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: Path) -> tuple[MaskSet, dict]:
+    """`side_dirs`: side captures whose ids (prefixed by their subdirectory, as `mask_dataset` names them)
+    cover every pair of `base`."""
     if "frame" not in base.meta:
         raise ValueError("side_channel: the base set has no canonical frame (use the mask_dataset_ours set)")
-    records = {r["id"]: r for r in read_manifest(side_dir)}
+    records = {prefix + r["id"]: (d, r) for d, prefix in capture_sources(side_dirs) for r in read_manifest(d)}
     missing = [i for i in base.ids if i not in records]
     if missing:
-        raise FileNotFoundError(f"{side_dir}: no side capture for {len(missing)} samples, e.g. {missing[:3]} "
-                                "(run the capture_side stage)")
+        raise FileNotFoundError(f"{', '.join(map(str, side_dirs))}: no side capture for {len(missing)} samples, "
+                                f"e.g. {missing[:3]} (run the capture_side / capture_tilted stages)")
     if source == "learned":
         detector = ModuleDetector(models / "module_segmenter_side.pt", default_device())
     elif source != "oracle":
@@ -47,7 +50,7 @@ def add_side_channel(base: MaskSet, side_dir: Path, source: str, models: Path) -
     frame: FrameConfig | None = None
     keep, channel, unformed = [], [], []
     for i, sid in enumerate(tqdm(base.ids, desc="side channel", unit="img")):
-        rec = records[sid]
+        side_dir, rec = records[sid]
         image = atomic.read_png(side_dir / rec["file"])
         if source == "learned":
             own = detector.detect(image)[1]
@@ -72,7 +75,8 @@ def add_side_channel(base: MaskSet, side_dir: Path, source: str, models: Path) -
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--base", default="data/learning/base_ours.npz")
-    ap.add_argument("--side", default="data/capture_side/grid")
+    ap.add_argument("--side", nargs="+", default=["data/capture_side/grid"],
+                    help="side captures (or parents of several, e.g. data/capture_tilted/side)")
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="data/learning/base_2view.npz")
     ap.add_argument("--report", default="reports/learning/side_channel.json")
@@ -81,7 +85,8 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_flush_denormal(True)
     p = load_params("side_channel", args.params)
-    out, report = add_side_channel(load_maskset(args.base), Path(args.side), p["source"], Path(args.models))
+    side_dirs = [Path(d) for d in args.side]
+    out, report = add_side_channel(load_maskset(args.base), side_dirs, p["source"], Path(args.models))
     save_maskset(args.out, out)
     atomic.write_json(args.report, report)
     print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
