@@ -216,7 +216,7 @@ stages:
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
       - data/capture/grid
-      - data/capture_tilted
+      - data/capture_tilted/grid
     params:
       - mask_dataset_ours
       - smoke.mask_dataset_ours
@@ -241,7 +241,7 @@ stages:
       - models/module_segmenter_side.pt
       - data/learning/base_ours.npz
       - data/capture_side/grid
-      - data/capture_tilted
+      - data/capture_tilted/side
     params:
       - side_channel
       - smoke.side_channel
