@@ -6,7 +6,8 @@ Held-out = the grid samples that the split (stored in every checkpoint) kept out
 every controller alike. "Clean" pairs are two un-augmented held-out samples; "augmented" pairs are
 drawn from the held-out samples' augmented copies — what a downstream module looks like. Ours is
 measured on its own (canonical-frame) sets, on random pairs as the paper's and on near pairs (the
-partner within its training radius), where the current state matters.
+partner within its training radius), where the current state matters; their sets include the
+tilted-base grid, so their random pairs are also measured on the level samples alone.
 """
 
 from __future__ import annotations
@@ -70,8 +71,12 @@ def main(argv: list[str] | None = None) -> None:
             metrics[f"controller_{variant}_val_mae_volts{suffix}"] = res["mae_volts"]
             metrics[f"controller_{variant}_val{suffix or '_clean_pairs'}"] = res
             anchors, partners = PairSampler(idx, ms.volts, ms.base, 1.0, near["radius_v"])(rng, n)
-            metrics[f"controller_{variant}_val_near{suffix or '_clean'}_pairs"] = \
+            metrics[f"controller_{variant}_val_near_{'augmented' if suffix else 'clean'}_pairs"] = \
                 evaluate_controller(ctrl, ms, anchors, partners, int(p["seed"]))
+            level = np.array([i for i in idx if "/" not in ms.ids[i]])  # tilted-base samples are "pitch_*/..."
+            if not suffix and 0 < len(level) < len(idx):  # the level grid alone, as the paper's pairs are
+                metrics[f"controller_{variant}_val_level_pairs"] = evaluate_controller(
+                    ctrl, ms, rng.choice(level, n), rng.choice(level, n), int(p["seed"]))
     for name, ms_path in (("reconstructor", data / "augmented.npz"),
                           ("reconstructor_ours", data / "augmented_ours.npz")):
         if not (models / f"{name}.pt").is_file() or not ms_path.is_file():
