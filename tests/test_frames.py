@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from src.perception.extractor import PatchConfig
-from src.perception.frames import FrameConfig, canonical_matrices, foreshortening, module_bases
+from src.perception.frames import FrameConfig, canonical_matrices, module_bases
 from src.perception.pipeline import OraclePerception, gt_module_masks
 from src.rig import labels as L
 
@@ -75,28 +75,6 @@ def test_a_tilted_chain_module_looks_like_a_single_module():
         assert iou(single_box.masks[0, c], tilted_box.masks[1, c]) < 0.4
     # neighbours are blended away: above its base, module 2's canonical patch is background (its box patch not)
     assert (tilted.patches[1, :2] == 150).all() and not (tilted_box.patches[1, :2] == 150).all()
-
-
-def test_foreshortening_undoes_the_other_views_tilt():
-    front, side = foreshortening(np.radians([0.0, 0.0, 30.0]), np.radians([0.0, 30.0, 30.0]))
-    assert front[0] == side[0] == 1.0  # a single module's base is level in both views: training data unchanged
-    # tilted toward the front camera only: the front view sees the module shortened by cos 30°, the side view not
-    assert front[1] == pytest.approx(1 / math.cos(math.radians(30.0))) and side[1] == pytest.approx(1.0)
-    assert front[2] == side[2] > 1.0
-    assert foreshortening(np.radians([89.9]), np.radians([89.9]))[0][0] < 2.0  # a misfitted line is clipped
-
-
-def test_a_stretched_frame_restores_a_foreshortened_module():
-    image, labels = chain([0.0])
-    squash = np.array([[1.0, 0.0, 0.0], [0.0, 0.8, 60.0 * 0.2]])  # module seen 0.8 × as long, base fixed
-    short_img = cv2.warpAffine(image, squash, (W, H), flags=cv2.INTER_NEAREST, borderValue=(150, 150, 150))
-    short_lab = cv2.warpAffine(labels, squash, (W, H), flags=cv2.INTER_NEAREST)
-    single = ORACLE.observe(image, labels, CFG)
-    plain = ORACLE.observe(short_img, short_lab, CFG)
-    restored = ORACLE.observe(short_img, short_lab, CFG, stretch=np.array([1.25]))
-    for c in range(3):
-        a = single.masks[0, c]
-        assert iou(a, restored.masks[0, c]) > 0.85 > iou(a, plain.masks[0, c]), c
 
 
 def test_canonical_frame_refuses_another_camera_height():

@@ -6,4 +6,3 @@ defaults:
   - _self_
 
 checkpoint: controller_ours_2view.pt
-foreshortening: false  # true: stretch each view by the tilt the other sees (measured: no gain, see docs)

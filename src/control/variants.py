@@ -1,7 +1,6 @@
 """Controller variants are configuration (conf/controller/*.yaml): this turns one into a controller.
 
-    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain,
-                    foreshortening: two views only, each view's patch corrected by the other's base tilt)
+    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
 Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
@@ -21,15 +20,15 @@ from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
 
 KEYS = {
-    "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain", "foreshortening"},
+    "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 
 
 def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame: FrameConfig | None = None,
-                side_frame: FrameConfig | None = None, foreshortening: bool = False) -> FramePerception:
+                side_frame: FrameConfig | None = None) -> FramePerception:
     """Variants that perceive alike share one perception (the segmenters load once)."""
-    key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame, foreshortening)
+    key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame)
     if key not in cache:
         thresh = None
         if kind == "learned":  # a run-time choice whose home is params.yaml `perception`
@@ -37,8 +36,7 @@ def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame:
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
                                      actuator_ckpt=models / "actuator_segmenter.pt", patch=patch,
                                      module_score_thresh=thresh, frame=frame, side_frame=side_frame,
-                                     side_module_ckpt=models / "module_segmenter_side.pt",
-                                     foreshortening=foreshortening)
+                                     side_module_ckpt=models / "module_segmenter_side.pt")
     return cache[key]
 
 
@@ -64,9 +62,7 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # masks cut the way its training masks were
         side = predictor.meta.get("side_frame")  # trained with the side camera's silhouettes (ours_2view)
         side_frame = FrameConfig.from_dict(side) if side else None
-        perceive = _perception(perception_kind, models, patch, cache, frame, side_frame,
-                               bool(variant.get("foreshortening", False)))
-        return WholeBodyController(perceive, predictor,
+        return WholeBodyController(_perception(perception_kind, models, patch, cache, frame, side_frame), predictor,
                                    filler=filler,
                                    gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel, name=name)
     if drop_channel is not None:

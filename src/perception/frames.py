@@ -115,59 +115,25 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
     return points, angles
 
 
-def canonical_matrix(point: np.ndarray, angle: float, window_px: float, size: int, base_y: float,
-                     stretch: float = 1.0) -> np.ndarray:
-    """2×3 affine: image → patch, rotating by −angle about `point`, which lands at (size/2, base_y·size), and
-    stretching the patch's vertical axis by `stretch` about it (a foreshortening correction)."""
+def canonical_matrix(point: np.ndarray, angle: float, window_px: float, size: int, base_y: float) -> np.ndarray:
+    """2×3 affine: image → patch, rotating by −angle about `point`, which lands at (size/2, base_y·size)."""
     s = size / window_px
     c, sn = math.cos(angle), math.sin(angle)
-    rot = s * np.array([[c, sn], [-sn * stretch, c * stretch]])
+    rot = s * np.array([[c, sn], [-sn, c]])
     offset = np.array([size / 2.0, base_y * size]) - rot @ np.asarray(point, float)
     return np.hstack([rot, offset[:, None]])
 
 
-def frame_window_px(cfg: FrameConfig, height: int) -> float:
-    """The canonical window side in pixels for an image `height` px high (refuses another camera's images)."""
+def canonical_matrices(module_masks: np.ndarray, cfg: FrameConfig, size: int,
+                       image: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2, 3) image → canonical patch affines for modules ordered top to bottom (`image`: fit the plates)."""
+    height = module_masks.shape[1]
     if cfg.image_height is not None and height != cfg.image_height:
         raise ValueError(f"canonical frame was defined on {cfg.image_height}-px-high images, this one is {height} px "
                          "high: the fixed scale would not match (retrain on this camera)")
-    return cfg.window_frac * height
-
-
-def frame_bases(module_masks: np.ndarray, cfg: FrameConfig, image: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Base points (N, 2) and base angles (N,) of the modules' canonical frames (see `module_bases`)."""
-    window_px = frame_window_px(cfg, module_masks.shape[1])
-    return module_bases(module_masks, cfg.band_frac * window_px, image, cfg.plate_dark_frac)
-
-
-def canonical_matrices(module_masks: np.ndarray, cfg: FrameConfig, size: int, image: np.ndarray | None = None,
-                       stretch: np.ndarray | None = None) -> np.ndarray:
-    """(N, 2, 3) image → canonical patch affines for modules ordered top to bottom (`image`: fit the plates;
-    `stretch`: per-module vertical stretch, see `foreshortening`)."""
-    window_px = frame_window_px(cfg, module_masks.shape[1])
-    points, angles = frame_bases(module_masks, cfg, image)
-    stretch = np.ones(len(points)) if stretch is None else np.asarray(stretch, float)
-    return np.stack([canonical_matrix(p, a, window_px, size, cfg.base_y, f)
-                     for p, a, f in zip(points, angles, stretch, strict=True)]).reshape(len(points), 2, 3)
-
-
-def foreshortening(front_angles: np.ndarray, side_angles: np.ndarray, max_tilt_deg: float = 60.0
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Vertical stretches (front, side) that undo each module's foreshortening, from its base angles in two
-    orthogonal views.
-
-    A base whose normal leans by α in the front image plane and β in the side one points along
-    (tan α, tan β, 1) / norm: the front view sees its axis shortened to √(1 + tan²α) / √(1 + tan²α + tan²β), the
-    side view to √(1 + tan²β) / √(…). One view alone cannot tell a base tilted toward the camera from a
-    shorter module; the other view's angle can. Single modules (level in both views) get 1, so training
-    data is unchanged. Tilts are clipped to `max_tilt_deg` (a misfitted plate line must not blow a patch up).
-    """
-    lim = math.tan(math.radians(max_tilt_deg))
-    ta2 = np.clip(np.tan(np.asarray(front_angles, float)), -lim, lim) ** 2
-    tb2 = np.clip(np.tan(np.asarray(side_angles, float)), -lim, lim) ** 2
-    total = np.sqrt(1 + ta2 + tb2)
-    return total / np.sqrt(1 + ta2), total / np.sqrt(1 + tb2)
+    window_px = cfg.window_frac * height
+    points, angles = module_bases(module_masks, cfg.band_frac * window_px, image, cfg.plate_dark_frac)
+    return np.stack([canonical_matrix(p, a, window_px, size, cfg.base_y) for p, a in zip(points, angles, strict=True)])
 
 
 def keep_masks(module_masks: np.ndarray, mats: np.ndarray, cfg: FrameConfig, size: int) -> np.ndarray:
@@ -200,12 +166,12 @@ def warp_maps(maps: np.ndarray, module_masks: np.ndarray, cfg: FrameConfig, size
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) for m in mats])
 
 
-def silhouettes(module_masks: np.ndarray, cfg: FrameConfig, size: int, image: np.ndarray | None = None,
-                stretch: np.ndarray | None = None) -> np.ndarray:
+def silhouettes(module_masks: np.ndarray, cfg: FrameConfig, size: int, image: np.ndarray | None = None
+                ) -> np.ndarray:
     """(N, 1, S, S) bool: each module's own instance mask in its canonical patch (a second view's channel)."""
     if len(module_masks) == 0:
         return np.zeros((0, 1, size, size), bool)
-    mats = canonical_matrices(module_masks, cfg, size, image, stretch)
+    mats = canonical_matrices(module_masks, cfg, size, image)
     return np.stack([cv2.warpAffine(m.astype(np.uint8), a, (size, size), flags=cv2.INTER_NEAREST,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
                      for m, a in zip(module_masks, mats, strict=True)])[:, None]

@@ -110,18 +110,15 @@ class LearnedPerception:
         """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom."""
         return self.modules.detect(image)
 
-    def observe(self, image: np.ndarray, frame: FrameConfig | None = None, *,
-                modules: tuple[np.ndarray, np.ndarray] | None = None, stretch: np.ndarray | None = None) -> Observation:
-        """`modules`: (boxes, masks) already detected in `image`; `stretch`: per-module vertical stretch of
-        the canonical frame (a second view's foreshortening correction)."""
-        boxes, module_masks = self.detect_modules(image) if modules is None else modules
+    def observe(self, image: np.ndarray, frame: FrameConfig | None = None) -> Observation:
+        boxes, module_masks = self.detect_modules(image)
         if len(boxes) == 0:
             return empty_observation(self.patch.size)
         size, windows, mats, keep = self.patch.size, None, None, None
         if frame is None or frame.kind == "box":
             patches, windows = extract_patches(image, boxes, self.patch)
         else:
-            mats = canonical_matrices(module_masks, frame, size, image, stretch)
+            mats = canonical_matrices(module_masks, frame, size, image)
             keep = keep_masks(module_masks, mats, frame, size)
             patches = canonical_patches(image, mats, keep, background_color(image))
         dets = predict(self.actuator_model, list(patches), self.device)  # one batched call
@@ -169,8 +166,7 @@ class OraclePerception:
     def __init__(self, patch: PatchConfig) -> None:
         self.patch = patch
 
-    def observe(self, image: np.ndarray, labels: np.ndarray, frame: FrameConfig | None = None,
-                stretch: np.ndarray | None = None) -> Observation:
+    def observe(self, image: np.ndarray, labels: np.ndarray, frame: FrameConfig | None = None) -> Observation:
         if labels is None:
             raise ValueError("oracle perception needs the sim's ground-truth labels (rig=sim)")
         modules, boxes = gt_module_boxes(labels)
@@ -183,7 +179,7 @@ class OraclePerception:
             masks = gt_patch_masks(labels, modules, windows, size)
             mats = None
         else:
-            windows, mats = None, canonical_matrices(module_masks, frame, size, image, stretch)
+            windows, mats = None, canonical_matrices(module_masks, frame, size, image)
             patches = canonical_patches(image, mats, keep_masks(module_masks, mats, frame, size),
                                         background_color(image))
             cut = [cv2.warpAffine(labels, a, (size, size), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
