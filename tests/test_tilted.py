@@ -71,3 +71,12 @@ def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_c
     assert two_view.masks.shape[1] == 4 and two_view.ids == maskset.ids and report["unformed"] == 0
     side = two_view.masks[:, 3]
     assert side.any(axis=(1, 2)).all() and (side[3] != side[1]).any()  # the side view sees the pitch in its plane
+
+
+def test_the_side_view_is_refused_before_capturing_on_a_rig_without_one(tmp_path):
+    from src.stages.capture_tilted import run_capture_tilted
+
+    capture = {"rig": "hardware", "grid_step_v": 5.0, "seed": 0}
+    with pytest.raises(ValueError, match="side_view: false"):
+        run_capture_tilted(capture, {"pitch_deg": [10], "seed": 0, "side_view": True}, tmp_path)
+    assert not any(tmp_path.iterdir())

@@ -73,6 +73,9 @@ def chain_depth_tilts(rig_cfg: dict, plan: list) -> np.ndarray:
 def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
     out = Path(out)
     rig_cfg = load_rig_config(capture["rig"], capture.get("rig_overrides", []))
+    if tilted.get("side_view") and rig_cfg["kind"] != "sim":  # said before a single sample is captured
+        raise ValueError(f"capture_tilted.side_view: the {rig_cfg['kind']} rig has no side camera yet; set "
+                         "capture_tilted.side_view: false in params.yaml")
     v_max = float(rig_cfg["v_max"])
     grid = grid_plan(float(capture["grid_step_v"]), v_max, int(capture["seed"]))
     pitches = assign_pitches(len(grid), [float(p) for p in tilted["pitch_deg"]], int(tilted["seed"]))
