@@ -20,7 +20,6 @@ the pose plan (sim ground truth), which the chosen pitches should cover.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import json
 import logging
@@ -58,7 +57,9 @@ def chain_depth_tilts(rig_cfg: dict, plan: list) -> np.ndarray:
         for sample in plan:
             if sample.n_modules < 2:
                 continue
-            rig = rigs.get(sample.n_modules) or rigs.setdefault(sample.n_modules, SimRig(rig_cfg, sample.n_modules))
+            if sample.n_modules not in rigs:
+                rigs[sample.n_modules] = SimRig(rig_cfg, sample.n_modules)
+            rig = rigs[sample.n_modules]
             rig.step(np.asarray(sample.volts))
             for m in range(sample.n_modules - 1):  # the bottom plate of module m is the base of module m + 1
                 axis = rig.plate_normal(m)
@@ -89,18 +90,15 @@ def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
             input(f"Set the module's mount to {pitch:+g}° in depth (positive: free end away from the camera), "
                   "then press Enter ")
         plan = [s for s, p in zip(grid, pitches, strict=True) if p == pitch]
-        with contextlib.ExitStack() as stack:
-            rig = stack.enter_context(make_rig(cfg, 1))
-            summary["sets"][pitch_dir(pitch)] = capture_set(plan, out / "grid" / pitch_dir(pitch),
-                                                            lambda n, rig=rig: rig, config_hash(cfg),
-                                                            desc=f"grid {pitch:+g}°")
+        views = [("grid", "sets", cfg)]
         if tilted.get("side_view"):  # the same samples through the side camera (ours_2view)
-            side_cfg = deep_merge(cfg, {"camera": {"side_view": True}})
-            with contextlib.ExitStack() as stack:
-                side = ViewOf(stack.enter_context(make_rig(side_cfg, 1)), "side")
-                summary["side_sets"][pitch_dir(pitch)] = capture_set(plan, out / "side" / pitch_dir(pitch),
-                                                                     lambda n, side=side: side, config_hash(side_cfg),
-                                                                     desc=f"side {pitch:+g}°")
+            views.append(("side", "side_sets", deep_merge(cfg, {"camera": {"side_view": True}})))
+        for view, key, view_cfg in views:
+            with make_rig(view_cfg, 1) as rig:
+                source = rig if view == "grid" else ViewOf(rig, view)
+                summary[key][pitch_dir(pitch)] = capture_set(plan, out / view / pitch_dir(pitch),
+                                                             lambda n, source=source: source, config_hash(view_cfg),
+                                                             desc=f"{view} {pitch:+g}°")
     summary["grid_s"] = round(time.perf_counter() - t0, 1)
     if rig_cfg["kind"] == "sim":
         poses = pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max, int(capture["seed"]),
