@@ -150,11 +150,11 @@ augment_2view:             # as augment_ours; one transform for all four channel
 controller_paper: &controller_paper   # the paper's voltage predictor, trained on the augmented set
   kind: controller
   variant: paper
-  arch: {channels: [32, 64, 128], hidden: 128, dropout: 0.3, input_size: 48}
+  arch: {channels: [32, 64, 128], kernel: 5, hidden: 128, dropout: 0.1, input_size: 32}
   pairs: random            # anchor and partner drawn independently (the paper)
   predicts: absolute       # the partner's voltage
   gain: 0.5                # K of the control update v <- v + K (v_hat - v)
-  iterations: 2000
+  iterations: 5000
   batch_size: 128
   lr: 0.001
   warmup: 50

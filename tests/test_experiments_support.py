@@ -16,7 +16,7 @@ import yaml
 
 from src.config import ROOT, load_params
 from src.experiments.config import compose_config
-from src.learning.models import Reconstructor, VoltagePredictor, save_checkpoint
+from src.learning.models import Reconstructor, build_predictor, save_checkpoint
 from src.rig import labels as L
 from src.rig.base import MUSCLES
 from src.rig.sim import SimRig
@@ -24,7 +24,7 @@ from src.rig.sim import SimRig
 EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "exp").glob("*.yaml"))
 
 PATCH = {k: v for k, v in load_params("patches", ROOT / "params.yaml").items() if k != "profile"}
-ARCH = {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.0}  # the real network, small for speed
+ARCH = {"channels": [8, 16, 16], "kernel": 5, "hidden": 16, "dropout": 0.0}  # the real network, small for speed
 
 
 def controller_meta(variant: str = "paper", gain: float = 0.5) -> dict:
@@ -43,8 +43,7 @@ def write_constant_controller(path: Path, v_hat: list[float] | float, variant: s
     """A real VoltagePredictor whose output is fixed: last layer weights 0, bias v_hat / V_max."""
     torch.manual_seed(0)
     meta = controller_meta(variant, gain)
-    model = VoltagePredictor(2 * meta.get("mask_channels", 3) + 3, tuple(ARCH["channels"]), ARCH["hidden"],
-                             ARCH["dropout"])
+    model = build_predictor(meta)
     with torch.no_grad():
         model.head[-1].weight.zero_()
         model.head[-1].bias.copy_(torch.as_tensor(v_hat, dtype=torch.float32).expand(3) / 5.0)
@@ -55,8 +54,7 @@ def write_constant_controller(path: Path, v_hat: list[float] | float, variant: s
 def write_random_controller(path: Path, variant: str = "paper", seed: int = 0) -> Path:
     torch.manual_seed(seed)
     meta = controller_meta(variant)
-    model = VoltagePredictor(2 * meta.get("mask_channels", 3) + 3, tuple(ARCH["channels"]), ARCH["hidden"],
-                             ARCH["dropout"])
+    model = build_predictor(meta)
     save_checkpoint(path, model, meta)
     return path
 

@@ -143,9 +143,10 @@ def test_control_update_gain_clipping_and_nan():
 
 
 def _cfg(**kw) -> dict:
-    cfg = {"kind": "controller", "variant": "paper", "arch": {"channels": [8, 16, 16], "hidden": 16, "dropout": 0.1},
-           "pairs": "random", "predicts": "absolute", "gain": 0.5, "iterations": 6, "batch_size": 8, "lr": 1e-3,
-           "warmup": 1, "smooth_l1_beta": 0.1, "eval_every": 2, "val_fraction": 0.2, "split_seed": 0, "seed": 0}
+    cfg = {"kind": "controller", "variant": "paper", "pairs": "random", "predicts": "absolute", "gain": 0.5,
+           "arch": {"channels": [8, 16, 16], "kernel": 5, "hidden": 16, "dropout": 0.1},
+           "iterations": 6, "batch_size": 8, "lr": 1e-3, "warmup": 1, "smooth_l1_beta": 0.1, "eval_every": 2,
+           "val_fraction": 0.2, "split_seed": 0, "seed": 0}
     return cfg | kw
 
 
@@ -169,6 +170,7 @@ def test_controller_train_round_trip_and_resume(tmp_path):
     ckpt = torch.load(out, weights_only=True)
     assert ckpt["meta"]["patch"]["size"] == SIZE and ckpt["meta"]["v_max"] == 5.0
     ctrl = Controller.load(out)
+    assert ctrl.model.encoder[0].kernel_size == (5, 5)  # the checkpoint rebuilds the network it describes
     ms = synthetic_set()
     v_hat = ctrl.estimate(ms.masks[:4], ms.masks[4:8], ms.volts[:4])
     assert v_hat.shape == (4, 3) and np.isfinite(v_hat).all()

@@ -25,18 +25,20 @@ from src.rig.base import MUSCLES
 class VoltagePredictor(nn.Module):
     """3 × (conv–BatchNorm–ReLU–MaxPool) → adaptive average pool → 2 FC layers with dropout → 3 outputs.
 
-    Inputs larger than `input_size` are first area-averaged down to it (a 96 px patch at 48 px keeps
-    every muscle several pixels wide as soft masks, and costs a quarter of the compute on a CPU).
+    Inputs larger than `input_size` are first area-averaged down to it: a 96 px patch at 32 px keeps
+    every muscle several pixels wide as soft masks and costs a ninth of the compute on a CPU, and with
+    5 × 5 kernels the last block sees the whole patch, so the pooled features can compare the
+    muscles' lengths and widths instead of only counting pixels.
     """
 
     def __init__(self, in_channels: int = 9, channels: tuple[int, ...] = (32, 64, 128), hidden: int = 128,
-                 dropout: float = 0.3, input_size: int | None = None) -> None:
+                 dropout: float = 0.3, input_size: int | None = None, kernel: int = 3) -> None:
         super().__init__()
         self.input_size = input_size
         layers, c_in = [], in_channels
         for c in channels:
-            layers += [nn.Conv2d(c_in, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True),
-                       nn.MaxPool2d(2)]
+            layers += [nn.Conv2d(c_in, c, kernel, padding=kernel // 2, bias=False), nn.BatchNorm2d(c),
+                       nn.ReLU(inplace=True), nn.MaxPool2d(2)]
             c_in = c
         self.encoder = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.head = nn.Sequential(nn.Linear(c_in, hidden), nn.ReLU(inplace=True), nn.Dropout(dropout),
@@ -130,7 +132,7 @@ def build_predictor(meta: dict) -> VoltagePredictor:
     """The network a checkpoint's meta describes: 2 × mask channels (current, target) + 3 voltage channels."""
     arch = meta["arch"]
     return VoltagePredictor(2 * int(meta.get("mask_channels", 3)) + 3, tuple(arch["channels"]), int(arch["hidden"]),
-                            float(arch["dropout"]), arch.get("input_size"))
+                            float(arch["dropout"]), arch.get("input_size"), int(arch.get("kernel", 3)))
 
 
 class Controller:
