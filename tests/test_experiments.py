@@ -20,7 +20,7 @@ from src.data.atomic import write_png
 from src.experiments import metrics as M
 from src.experiments.outputs import STEP_FIELDS
 from src.experiments.runner import ExperimentError, run_experiment
-from src.experiments.summary import build_summary
+from src.experiments.summary import build_summary, paired_finals
 from src.rig.sim import SimRig
 from tests.test_experiments_support import EXPERIMENTS, RecordingSim, experiment_config
 
@@ -104,6 +104,19 @@ def test_steps_to_90pct_and_aggregation():
     assert r["runs"] == 2 and r["final_nmse_mean"] == pytest.approx(0.3)
     assert r["final_nmse_std"] == pytest.approx(np.std([0.2, 0.4], ddof=1), abs=1e-4)
     assert r["final_tip_error_mm_mean"] == 15.0 and r["steps_to_90pct"] == 2
+
+
+def test_ours_and_paper_are_compared_on_the_postures_both_finished():
+    def run(series: str, posture: str, nmse: float, status: str = "finished", condition: str = "nominal") -> dict:
+        return {"series": series, "n_modules": 4, "posture": posture, "trial": 0, "status": status,
+                "condition": condition, "final_nmse": nmse}
+
+    runs = [run("ours", "twisted", 0.4), run("ours", "forward", 1.0), run("ours", "leftward", 0.2),
+            run("paper", "twisted", 0.6), run("paper", "forward", None, "failed"), run("paper", "leftward", 0.4),
+            run("paper", "leftward", 0.1, condition="dim")]
+    # forward failed for paper, so it leaves ours' mean too; the dim-light run is another condition
+    assert paired_finals({"runs": runs}, "ours", "paper") == {4: (pytest.approx(0.3), pytest.approx(0.5), 2)}
+    assert paired_finals({"runs": runs[:3]}, "ours", "paper") == {}
 
 
 def test_user_target_voltages_set_the_module_count(tiny_models, tmp_path):

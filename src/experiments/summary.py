@@ -141,6 +141,29 @@ def finals_by_n(exp: dict | None, series: str) -> dict[int, float]:
             if r["final_nmse_mean"] is not None}
 
 
+def paired_finals(exp: dict | None, a: str, b: str) -> dict[int, tuple[float, float, int]]:
+    """Per N: mean final NMSE of `a` and of `b` over the (posture, trial) runs that both finished, and how many.
+
+    A run that fails (a module miscount) drops out of its own series' mean only; comparing the two means
+    over different postures would credit whichever series failed on a hard posture.
+    """
+    if exp is None:
+        return {}
+    finals: dict[tuple[str, int], dict[tuple[str, int], float]] = {}
+    for r in exp["runs"]:
+        if r.get("status") == "finished" and r.get("condition") == "nominal" and r.get("final_nmse") is not None:
+            key = (r["series"], int(r["n_modules"]))
+            finals.setdefault(key, {})[(r["posture"], int(r["trial"]))] = r["final_nmse"]
+    out = {}
+    for n in sorted(n for series, n in finals if series == a):
+        runs_a, runs_b = finals[(a, n)], finals.get((b, n), {})
+        common = sorted(set(runs_a) & set(runs_b))
+        if common:
+            out[n] = (float(np.mean([runs_a[k] for k in common])), float(np.mean([runs_b[k] for k in common])),
+                      len(common))
+    return out
+
+
 def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
     """(largest N, its results) of a series: the paper's 5-module figures, or the largest N run."""
     if exp is None or not exp["metrics"]["results"].get(series):
@@ -244,12 +267,18 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
     rows = ["| target | ours | paper | criterion | verdict |", "|---|---|---|---|---|"]
     r1, floor = ours.get(1), result(st, OURS, 1)
     floor = None if floor is None else floor["noise_floor_nmse_mean"]
-    rows.append(f"| N = 1 final NMSE (the metric's noise floor here: {fmt(floor, 3)}) | {fmt(r1, 3)} | "
-                f"{fmt(paper.get(1), 3)} | ≤ 0.05 | {verdict(None if r1 is None else r1 <= 0.05)} |")
-    common = sorted(n for n in set(ours) & set(paper) if n >= 2)
-    below = {n: 1 - ours[n] / paper[n] for n in common if paper[n] > 0}
-    listed = ", ".join(f"N={n}: {100 * b:.0f} %" for n, b in below.items()) or "–"
-    rows.append(f"| N ≥ 2: ours below paper | {listed} | – | ≥ 30 % lower at every N | "
+
+    def without_floor(x: float | None) -> str:  # E[MSE] = shape error + floor, so this estimates the shape part
+        return "–" if x is None or floor is None or floor >= 1 else fmt((x - floor) / (1 - floor), 3)
+
+    rows.append(f"| N = 1 final NMSE (the metric's noise floor here: {fmt(floor, 3)}; in brackets with the floor "
+                f"subtracted) | {fmt(r1, 3)} ({without_floor(r1)}) | {fmt(paper.get(1), 3)} "
+                f"({without_floor(paper.get(1))}) | ≤ 0.05 | {verdict(None if r1 is None else r1 <= 0.05)} |")
+    paired = {n: v for n, v in paired_finals(st, OURS, PAPER).items() if n >= 2}
+    below = {n: 1 - o / p for n, (o, p, _) in paired.items() if p > 0}
+    listed = ", ".join(f"N={n}: {100 * below[n]:.0f} % ({paired[n][0]:.2f} vs {paired[n][1]:.2f}, "
+                       f"{paired[n][2]} postures)" for n in sorted(below)) or "–"
+    rows.append(f"| N ≥ 2: ours below paper (postures both finished) | {listed} | – | ≥ 30 % lower at every N | "
                 f"{verdict(None if not below else all(b >= 0.3 for b in below.values()))} |")
     for n, goal in ((3, 0.25), (5, 0.35)):
         rows.append(f"| goal: N = {n} final NMSE | {fmt(ours.get(n))} | {fmt(paper.get(n))} | ≤ {goal} | "
