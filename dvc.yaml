@@ -50,6 +50,24 @@ stages:
       - data/capture_tilted:
           persist: true   # kept across a killed run so the rerun resumes
 
+  capture_context:
+    # Captures the grid again on one module of a chain whose other modules stay passive (0 V), for ours.
+    cmd: python -m src.stages.capture_context --out data/capture_context
+    deps:
+      - src/stages/capture_context.py
+      - src/stages/capture_tilted.py
+      - src/data
+      - src/rig
+      - conf/rig
+    params:
+      - profile
+      - capture
+      - smoke.capture
+      - capture_context
+    outs:
+      - data/capture_context:
+          persist: true   # kept across a killed run so the rerun resumes
+
   coco:
     # Converts LabelMe annotations into COCO train/val files for a segmenter.
     foreach:
@@ -196,6 +214,7 @@ stages:
       - mask_dataset
       - smoke.mask_dataset
       - patches
+      - perception
     outs:
       - data/learning/base.npz
     metrics:
@@ -203,10 +222,10 @@ stages:
           cache: false
 
   mask_dataset_ours:
-    # The level and the tilted-base grid pairs in canonical module frames (level base, fixed scale, neighbours suppressed).
+    # The level, tilted-base and passive-neighbour grid pairs in canonical module frames (level base, fixed scale).
     cmd: >-
       python -m src.stages.mask_dataset --section mask_dataset_ours --grid data/capture/grid
-      data/capture_tilted/grid --models models --out data/learning/base_ours.npz
+      data/capture_tilted/grid data/capture_context/grid --models models --out data/learning/base_ours.npz
       --report reports/learning/mask_dataset_ours.json
     deps:
       - src/stages/mask_dataset.py
@@ -217,10 +236,12 @@ stages:
       - models/actuator_segmenter.pt
       - data/capture/grid
       - data/capture_tilted/grid
+      - data/capture_context/grid
     params:
       - mask_dataset_ours
       - smoke.mask_dataset_ours
       - patches
+      - perception
     outs:
       - data/learning/base_ours.npz
     metrics:
@@ -231,7 +252,7 @@ stages:
     # Adds the side view's module silhouette, in the same canonical frame, as a 4th channel of every pair.
     cmd: >-
       python -m src.stages.side_channel --base data/learning/base_ours.npz --side data/capture_side/grid
-      data/capture_tilted/side --models models --out data/learning/base_2view.npz
+      data/capture_tilted/side data/capture_context/side --models models --out data/learning/base_2view.npz
       --report reports/learning/side_channel.json
     deps:
       - src/stages/side_channel.py
@@ -242,9 +263,11 @@ stages:
       - data/learning/base_ours.npz
       - data/capture_side/grid
       - data/capture_tilted/side
+      - data/capture_context/side
     params:
       - side_channel
       - smoke.side_channel
+      - perception
     outs:
       - data/learning/base_2view.npz
     metrics:

@@ -19,6 +19,13 @@ capture_tilted:            # the grid again, each sample on a mount tilted in de
   side_view: true          # the same samples through the side camera too (ours_2view's 4th channel)
   seed: 0
 
+capture_context:           # the grid again, the driven module among passive (0 V) neighbours (ours); plans from `capture`
+  positions: [1, 2, 3, 4, 5]   # chain position of the driven module, each equally often (1: the top)
+  max_modules: 5           # the chain: min(position + 1, max_modules) modules, a passive neighbour below
+  pitch_deg: [-30, -15, 0, 15, 30]   # mount pitch per sample, as capture_tilted (bends above tilt a base)
+  side_view: true          # the same samples through the side camera too (ours_2view)
+  seed: 0
+
 capture_side:              # the grid and poses again through the side camera (ours_2view); plans from `capture`
   rig_overrides: ["camera.side_view=true"]
   view: side

@@ -41,6 +41,9 @@ class Sample:
     n_modules: int
     volts: tuple[tuple[float, float, float], ...]  # one (L, C, R) triple per module
     seed: int  # sensor-noise seed of this capture
+    # The one module whose voltages the grid varies, when the others are passive neighbours
+    # (capture_context); None: every module is as planned (the grid's single module, the poses).
+    driven: int | None = None
 
     @property
     def file(self) -> str:
@@ -97,8 +100,15 @@ def read_manifest(directory: str | Path) -> list[dict]:
 
 
 def _record(sample: Sample, rig_hash: str) -> dict:
-    return {**asdict(sample), "volts": [list(v) for v in sample.volts], "file": sample.file,
-            "rig": rig_hash}
+    rec = {**asdict(sample), "volts": [list(v) for v in sample.volts], "file": sample.file, "rig": rig_hash}
+    if rec["driven"] is None:  # absent, so the manifests written before the field existed still resume
+        del rec["driven"]
+    return rec
+
+
+def pair_module(record: dict) -> int:
+    """The module of a grid record that a (mask, voltage) pair is made of: the driven one (0 on a single module)."""
+    return int(record.get("driven") or 0)
 
 
 def capture_set(

@@ -9,8 +9,9 @@ Masks come from the learned perception chain (module segmenter → extractor →
 the same chain the controller sees at run time; `source: oracle` uses ground truth instead (sim).
 `frame` says which patch frame the masks are drawn in (src/perception/frames.py): `box` (the
 paper's, the default) or `canonical` (ours); the set's meta records it with the image height.
-A sample whose masks cannot be formed (not exactly one module, or a muscle not found) is left out
-and listed by id in the report — never dropped silently.
+A grid captured with passive neighbours (`capture_context`) gives the pair of its driven module. A sample
+whose masks cannot be formed (not every module of the image found, or a muscle of the pair's module not
+found) is left out and listed by id in the report — never dropped silently.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from tqdm import tqdm
 
 from src.config import load_params
 from src.data import atomic
-from src.data.capture import capture_sources, read_manifest
+from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, save_maskset
 from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
@@ -36,16 +37,18 @@ from src.perception.pipeline import LearnedPerception, OraclePerception
 log = logging.getLogger("mask_dataset")
 
 
-def build(grids: list[Path], models: Path, source: str, patches: dict, frame: dict | None = None
-          ) -> tuple[MaskSet, dict]:
+def build(grids: list[Path], models: Path, source: str, patches: dict, frame: dict | None = None,
+          module_score_thresh: float | None = None) -> tuple[MaskSet, dict]:
     """Pairs from every grid image; samples of one grid voltage (same id, e.g. level and tilted) share a base,
-    so a train/val split never puts them on both sides."""
+    so a train/val split never puts them on both sides. `module_score_thresh`: the learned module detector's
+    run-time threshold (params `perception`), so chain images are counted as the controller will count them."""
     sources = capture_sources(grids)
     records = [(d, prefix, rec) for d, prefix in sources for rec in read_manifest(d)]
     if not records:
         raise FileNotFoundError(f"{grids[0]}: no grid captures (manifest.jsonl missing or empty)")
     if source == "learned":
-        perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt")
+        perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt",
+                                       module_score_thresh=module_score_thresh)
         patch = perception.patch
     elif source == "oracle":
         patch = PatchConfig.from_dict(patches)
@@ -66,13 +69,14 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
             obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False), frame_cfg)
         else:
             obs = perception.observe(image, frame_cfg)
-        if obs.n_modules != 1 or not obs.found[0].all():
-            why = f"{obs.n_modules} modules detected" if obs.n_modules != 1 else \
-                f"missing {channel_names(obs.found[0])}"
+        n, m = int(rec["n_modules"]), pair_module(rec)
+        if obs.n_modules != n or not obs.found[m].all():
+            why = f"{obs.n_modules} modules detected" + (f" of {n}" if n != 1 else "") if obs.n_modules != n else \
+                f"missing {channel_names(obs.found[m])}"
             unformed.append({"id": sample_id, "why": why})
             continue
-        masks.append(obs.masks[0])
-        volts.append(rec["volts"][0])
+        masks.append(obs.masks[m])
+        volts.append(rec["volts"][m])
         base.append(i)
         ids.append(sample_id)
     meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
@@ -99,7 +103,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_flush_denormal(True)
     p = load_params(args.section, args.params)
     patches = load_params("patches", args.params)
-    maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], patches, p.get("frame"))
+    maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], patches, p.get("frame"),
+                            float(load_params("perception", args.params)["module_score_thresh"]))
     save_maskset(args.out, maskset)
     atomic.write_json(args.report, report)
     log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])

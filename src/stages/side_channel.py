@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from src.config import load_params
 from src.data import atomic
-from src.data.capture import capture_sources, read_manifest
+from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.perception.frames import FrameConfig, silhouettes
 from src.perception.pipeline import ModuleDetector, gt_module_masks
@@ -33,9 +33,10 @@ from src.perception.segmenter import default_device
 log = logging.getLogger("side_channel")
 
 
-def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: Path) -> tuple[MaskSet, dict]:
+def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: Path,
+                     module_score_thresh: float | None = None) -> tuple[MaskSet, dict]:
     """`side_dirs`: side captures whose ids (prefixed by their subdirectory, as `mask_dataset` names them)
-    cover every pair of `base`."""
+    cover every pair of `base`. `module_score_thresh`: the side detector's run-time threshold."""
     if "frame" not in base.meta:
         raise ValueError("side_channel: the base set has no canonical frame (use the mask_dataset_ours set)")
     records = {prefix + r["id"]: (d, r) for d, prefix in capture_sources(side_dirs) for r in read_manifest(d)}
@@ -44,7 +45,7 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
         raise FileNotFoundError(f"{', '.join(map(str, side_dirs))}: no side capture for {len(missing)} samples, "
                                 f"e.g. {missing[:3]} (run the capture_side / capture_tilted stages)")
     if source == "learned":
-        detector = ModuleDetector(models / "module_segmenter_side.pt", default_device())
+        detector = ModuleDetector(models / "module_segmenter_side.pt", default_device(), module_score_thresh)
     elif source != "oracle":
         raise ValueError(f"side_channel.source must be 'learned' or 'oracle', got {source!r}")
     frame: FrameConfig | None = None
@@ -52,17 +53,18 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
     for i, sid in enumerate(tqdm(base.ids, desc="side channel", unit="img")):
         side_dir, rec = records[sid]
         image = atomic.read_png(side_dir / rec["file"])
-        if source == "learned":
-            own = detector.detect(image)[1]
+        n, m = int(rec["n_modules"]), pair_module(rec)
+        if source == "learned":  # the front view sets the count at run time, so only the best n are kept there too
+            own = detector.detect(image, keep=n)[1]
         else:
             own = gt_module_masks(atomic.read_png(side_dir / "labels" / rec["file"], rgb=False))
-        if len(own) != 1:
-            unformed.append({"id": sid, "why": f"{len(own)} modules in the side view"})
+        if len(own) != n:
+            unformed.append({"id": sid, "why": f"{len(own)} modules in the side view" + (f" of {n}" if n != 1 else "")})
             continue
         if frame is None:
             frame = FrameConfig.from_dict({**base.meta["frame"], "image_height": int(own.shape[1])})
         keep.append(i)
-        channel.append(silhouettes(own, frame, base.size, image)[0])
+        channel.append(silhouettes(own, frame, base.size, image)[m])
     keep = np.array(keep, int)
     masks = np.concatenate([base.masks[keep], np.array(channel, bool).reshape(len(keep), 1, base.size, base.size)], 1)
     meta = {**base.meta, "views": ["front", "side"], "side_frame": frame.as_dict() if frame else None,
@@ -86,7 +88,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_flush_denormal(True)
     p = load_params("side_channel", args.params)
     side_dirs = [Path(d) for d in args.side]
-    out, report = add_side_channel(load_maskset(args.base), side_dirs, p["source"], Path(args.models))
+    out, report = add_side_channel(load_maskset(args.base), side_dirs, p["source"], Path(args.models),
+                                   float(load_params("perception", args.params)["module_score_thresh"]))
     save_maskset(args.out, out)
     atomic.write_json(args.report, report)
     print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
