@@ -18,6 +18,8 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert len(list((ws / "data/capture/grid").glob("grid_*.png"))) == 27
     tilted = json.loads((ws / "data/capture_tilted/summary.json").read_text())  # the grid once more, tilted bases
     assert sum(s["planned"] for s in tilted["sets"].values()) == 27 and len(tilted["sets"]) == 6
+    context = json.loads((ws / "data/capture_context/summary.json").read_text())  # and among passive neighbours
+    assert sum(s["planned"] for s in context["sets"].values()) == 27 and sum(context["positions"].values()) == 27
     coco = COCO(str(ws / "data/coco/modules/train.json"))
     val = COCO(str(ws / "data/coco/modules/val.json"))
     assert len(coco.imgs) + len(val.imgs) == 10
