@@ -7,7 +7,8 @@ every controller alike. "Clean" pairs are two un-augmented held-out samples; "au
 drawn from the held-out samples' augmented copies — what a downstream module looks like. Ours is
 measured on its own (canonical-frame) sets, on random pairs as the paper's and on near pairs (the
 partner within its training radius), where the current state matters; their sets include the
-tilted-base grid, so their random pairs are also measured on the level samples alone.
+tilted-base and the passive-neighbour grids, so their random pairs are also measured on the level samples
+alone and on the passive-neighbour samples alone.
 """
 
 from __future__ import annotations
@@ -73,10 +74,14 @@ def main(argv: list[str] | None = None) -> None:
             anchors, partners = PairSampler(idx, ms.volts, ms.base, 1.0, near["radius_v"])(rng, n)
             metrics[f"controller_{variant}_val_near_{'augmented' if suffix else 'clean'}_pairs"] = \
                 evaluate_controller(ctrl, ms, anchors, partners, int(p["seed"]))
-            level = np.array([i for i in idx if "/" not in ms.ids[i]])  # tilted-base samples are "pitch_*/..."
-            if not suffix and 0 < len(level) < len(idx):  # the level grid alone, as the paper's pairs are
-                metrics[f"controller_{variant}_val_level_pairs"] = evaluate_controller(
-                    ctrl, ms, rng.choice(level, n), rng.choice(level, n), int(p["seed"]))
+            # the level grid alone, as the paper's pairs are (the tilted-base samples are "pitch_*/...");
+            # and the passive-neighbour grid alone ("context_pitch_*/..."), the closest to a chain module
+            level = np.array([i for i in idx if "/" not in ms.ids[i]])
+            context = np.array([i for i in idx if ms.ids[i].startswith("context_")])
+            for name, subset in (("level", level), ("context", context)):
+                if not suffix and 0 < len(subset) < len(idx):
+                    metrics[f"controller_{variant}_val_{name}_pairs"] = evaluate_controller(
+                        ctrl, ms, rng.choice(subset, n), rng.choice(subset, n), int(p["seed"]))
     for name, ms_path in (("reconstructor", data / "augmented.npz"),
                           ("reconstructor_ours", data / "augmented_ours.npz")):
         if not (models / f"{name}.pt").is_file() or not ms_path.is_file():
