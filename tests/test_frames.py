@@ -109,3 +109,30 @@ def test_module_detector_keeps_the_best_n_and_makes_masks_disjoint(tmp_path, mon
     kept_boxes, kept = detector.detect(np.zeros((40, 20, 3), np.uint8), keep=2)
     assert len(kept) == 2 and kept_boxes[:, 1].tolist() == [2.0, 24.0]  # the best two, top to bottom
     assert kept[1, 24:26].all()
+
+
+def test_a_known_module_count_drops_a_stray_proposal_before_the_masks_are_formed(tmp_path, monkeypatch):
+    import src.perception.pipeline as pipeline
+    from src.control.perception import FramePerception
+    from src.rig.base import Frame
+    from tests.test_experiments_support import write_untrained_segmenters
+
+    write_untrained_segmenters(tmp_path)
+    probs = np.zeros((3, 40, 20), np.float32)
+    probs[0, 2:14], probs[1, 8:30], probs[2, 24:38] = 0.9, 0.8, 0.95  # a stray spanning both real modules
+    module_det = {"boxes": np.array([[0, 2, 20, 14], [0, 8, 20, 30], [0, 24, 20, 38]], float),
+                  "scores": np.array([0.99, 0.72, 0.98]), "labels": np.ones(3, int), "masks": probs}
+    no_muscles = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0, int),
+                  "masks": np.zeros((0, 96, 96), np.float32)}
+
+    def predict(model, images, device):  # the module segmenter sees one whole image, the actuator one patch each
+        return [module_det] if images[0].shape[:2] == (40, 20) else [no_muscles] * len(images)
+
+    monkeypatch.setattr(pipeline, "predict", predict)
+    perception = FramePerception("learned", module_ckpt=tmp_path / "module_segmenter.pt",
+                                 actuator_ckpt=tmp_path / "actuator_segmenter.pt", module_score_thresh=0.7)
+    frame = Frame(image=np.zeros((40, 20, 3), np.uint8), volts=np.zeros((2, 3)))
+    assert perception.observe(frame).n_modules == 3  # count unknown: the stray is a module
+    seen = perception.observe(frame, n_modules=2)
+    assert seen.n_modules == 2 and seen.boxes[:, 1].tolist() == [2.0, 24.0]
+    assert seen.module_masks[0, 2:14].all() and seen.module_masks[1, 24:38].all()  # nothing left to the stray

@@ -54,7 +54,7 @@ class VisualController(ABC):
                    observation: Observation | None = None) -> Observation:
         """Perceive the target image (or take its `observation`, made by this perception); `n_modules`: the
         robot's, when known."""
-        obs = self.perception.observe(frame) if observation is None else observation
+        obs = self.perception.observe(frame, n_modules) if observation is None else observation
         if obs.n_modules == 0:
             raise TargetError("target image: no modules detected")
         if n_modules is not None and obs.n_modules != n_modules:
@@ -75,7 +75,7 @@ class VisualController(ABC):
         if self.target is None:
             raise RuntimeError(f"controller {self.name!r}: set_target() before step()")
         t0 = time.perf_counter()
-        obs = self.perception.observe(frame)
+        obs = self.perception.observe(frame, self.target.n_modules)
         perception_ms = _ms(t0)
         if obs.n_modules != self.target.n_modules:
             skipped = StepResult(np.array(volts, float), skipped=True, n_detected=obs.n_modules,

@@ -60,7 +60,7 @@ class BroydenIBVS(VisualController):
 
     def prepare(self, rig: Rig, frame: Frame, volts: np.ndarray) -> int:
         """Finite differences: each muscle alone moved by ±probe_v from `volts`, one capture each."""
-        obs = self.perception.observe(frame)
+        obs = self.perception.observe(frame, self.target.n_modules)
         if obs.n_modules != self.target.n_modules:
             raise TargetError(f"probe: the image shows {obs.n_modules} modules, the target {self.target.n_modules}")
         s0 = mask_features(obs).reshape(-1)
@@ -70,7 +70,7 @@ class BroydenIBVS(VisualController):
             dv = self.probe_v if v0[j] + self.probe_v <= self.v_max else -self.probe_v
             v = v0.copy()
             v[j] += dv
-            probe = self.perception.observe(rig.step(v.reshape(-1, 3)))
+            probe = self.perception.observe(rig.step(v.reshape(-1, 3)), self.target.n_modules)
             if probe.n_modules == obs.n_modules:  # a probe image with another count teaches nothing
                 col = (mask_features(probe).reshape(-1) - s0) / dv
                 jac[:, j] = np.where(np.isfinite(col), col, 0.0)

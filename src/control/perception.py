@@ -55,16 +55,20 @@ class FramePerception:
                                         "`dvc repro`)")
             self.side = ModuleDetector(side_module_ckpt, self.learned.device, module_score_thresh)
 
-    def observe(self, frame: Frame) -> Observation:
-        obs = self._observe_front(frame)
+    def observe(self, frame: Frame, n_modules: int | None = None) -> Observation:
+        """`n_modules`: the robot's module count when known. The learned chain then keeps at most that many
+        detections, the best-scoring: on strongly bent chains a stray half-module proposal can pass the
+        threshold (0.71–0.73 against ≥ 0.99 for every real module on the structural targets). Fewer modules
+        than that still show as a miscount."""
+        obs = self._observe_front(frame, n_modules)
         if self.uses_side:
             side = self._side_module_masks(frame, obs.n_modules)
             obs.side_masks = silhouettes(side, self.side_frame, self.patch.size, frame.views["side"])
         return obs
 
-    def _observe_front(self, frame: Frame) -> Observation:
+    def _observe_front(self, frame: Frame, n_modules: int | None) -> Observation:
         if self.kind == "learned":
-            return self.learned.observe(frame.image, self.frame)
+            return self.learned.observe(frame.image, self.frame, keep=n_modules)
         if frame.labels is None:
             raise ValueError("perception=oracle needs ground-truth labels with every image: the sim gives them; "
                              "a target image from a file needs target.labels=PATH")

@@ -274,7 +274,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
     try:
         key = (id(controller.perception), spec.n_modules, spec.posture)
         if seen is not None and key not in seen:
-            seen[key] = controller.perception.observe(target.frame)
+            seen[key] = controller.perception.observe(target.frame, spec.n_modules)
         controller.set_target(target.frame, spec.n_modules, seen.get(key) if seen is not None else None)
         episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)

@@ -106,12 +106,14 @@ class LearnedPerception:
         self.patch = PatchConfig.from_dict(self.actuator_cfg["patch"])
         self.mask_cfg = self.actuator_cfg["actuator_masks"]
 
-    def detect_modules(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom."""
-        return self.modules.detect(image)
+    def detect_modules(self, image: np.ndarray, keep: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom; at most `keep`, the best."""
+        return self.modules.detect(image, keep)
 
-    def observe(self, image: np.ndarray, frame: FrameConfig | None = None) -> Observation:
-        boxes, module_masks = self.detect_modules(image)
+    def observe(self, image: np.ndarray, frame: FrameConfig | None = None, keep: int | None = None) -> Observation:
+        """`keep`: the robot's module count when it is known; a stray proposal beyond it is dropped before the
+        masks are made disjoint and the canonical frames fitted (see `ModuleDetector.detect`)."""
+        boxes, module_masks = self.detect_modules(image, keep)
         if len(boxes) == 0:
             return empty_observation(self.patch.size)
         size, windows, mats, keep = self.patch.size, None, None, None
