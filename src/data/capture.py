@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from src.data import atomic
 from src.data.labelme import labelme_document, shapes_from_labels
+from src.rig import make_rig
 from src.rig.base import Frame, Rig
 
 log = logging.getLogger(__name__)
@@ -175,6 +176,35 @@ def capture_sources(dirs: list[Path]) -> list[tuple[Path, str]]:
             raise FileNotFoundError(f"{grid}: no grid captures ({MANIFEST} missing here and in its subdirectories)")
         sources += [(d, f"{d.name}/") for d in subdirs]
     return sources
+
+
+class OneRobotAtATime:
+    """`rig_for(n)` for `capture_set`: one open rig at a time, closed (vented) before a rig of another module
+    count is opened. On the hardware rig it first asks, with `prompt` (`{n}`: the module count), for that
+    robot to be mounted: there is one frame and one serial port. Use it as a context manager."""
+
+    def __init__(self, rig_cfg: dict, prompt: str = "Mount a {n}-module robot on the frame, then press Enter ") -> None:
+        self.cfg, self.prompt = rig_cfg, prompt
+        self._rig: Rig | None = None
+
+    def __call__(self, n: int) -> Rig:
+        if self._rig is None or self._rig.n_modules != n:
+            self.close()
+            if self.cfg["kind"] == "hardware":
+                input(self.prompt.format(n=n))
+            self._rig = make_rig(self.cfg, n).__enter__()  # SIGTERM raises, so close() still vents
+        return self._rig
+
+    def close(self) -> None:
+        if self._rig is not None:
+            rig, self._rig = self._rig, None
+            rig.__exit__(None, None, None)  # vents the rig
+
+    def __enter__(self) -> OneRobotAtATime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class ViewOf:

@@ -6,15 +6,13 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import time
 from pathlib import Path
 
 from src.config import load_params, load_rig_config
-from src.data.capture import capture_set, config_hash, grid_plan, pose_plan
-from src.rig import Rig, make_rig
+from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
 
 log = logging.getLogger("capture")
 
@@ -28,18 +26,7 @@ def run_capture(params: dict, out: str | Path) -> dict:
     v_max = float(rig_cfg["v_max"])
     rig_hash = config_hash(rig_cfg)
     summary = {"rig": params["rig"], "rig_config_hash": rig_hash}
-    with contextlib.ExitStack() as stack:
-        rigs: dict[int, Rig] = {}
-
-        def rig_for(n: int) -> Rig:
-            if n not in rigs:
-                for other in list(rigs):  # one robot on the frame at a time
-                    rigs.pop(other).close()
-                if rig_cfg["kind"] == "hardware":
-                    input(f"Mount a {n}-module robot on the frame, then press Enter ")
-                rigs[n] = stack.enter_context(make_rig(rig_cfg, n))
-            return rigs[n]
-
+    with OneRobotAtATime(rig_cfg) as rig_for:
         t0 = time.perf_counter()
         grid = grid_plan(float(params["grid_step_v"]), v_max, int(params["seed"]))
         summary["grid"] = capture_set(grid, out / "grid", rig_for, rig_hash, desc="grid")

@@ -26,8 +26,7 @@ import time
 from pathlib import Path
 
 from src.config import deep_merge, load_params, load_rig_config
-from src.data.capture import Sample, ViewOf, capture_set, config_hash, grid_plan
-from src.rig import Rig, make_rig
+from src.data.capture import OneRobotAtATime, Sample, ViewOf, capture_set, config_hash, grid_plan
 from src.stages.capture_tilted import assign_pitches, pitch_dir
 
 log = logging.getLogger("capture_context")
@@ -47,32 +46,6 @@ def context_plan(grid: list[Sample], positions: list[int], max_modules: int, see
         volts[pos - 1] = sample.volts[0]
         plan.append(Sample(sample.id, n, tuple(volts), sample.seed, driven=int(pos) - 1))
     return plan
-
-
-class OneRigAtATime:
-    """`rig_for(n)` for `capture_set`: one open rig, replaced (and vented) when the module count changes.
-
-    The hardware rig has one serial port, so two chains cannot be open at once; the plan is sorted by module
-    count so each chain is built once.
-    """
-
-    def __init__(self, rig_cfg: dict, view: str, note: str) -> None:
-        self.cfg, self.view, self.note = rig_cfg, view, note
-        self._rig: Rig | None = None
-
-    def __call__(self, n: int) -> Rig | ViewOf:
-        if self._rig is None or self._rig.n_modules != n:
-            self.close()
-            if self.cfg["kind"] != "sim":
-                input(f"{self.note}: hang a chain of {n} modules (the plan drives one, the others stay at 0 V), "
-                      "then press Enter ")
-            self._rig = make_rig(self.cfg, n).__enter__()  # SIGTERM raises, so the exit below still vents
-        return self._rig if self.view == "grid" else ViewOf(self._rig, self.view)
-
-    def close(self) -> None:
-        if self._rig is not None:
-            rig, self._rig = self._rig, None
-            rig.__exit__(None, None, None)  # vents the rig
 
 
 def run_capture_context(capture: dict, context: dict, out: str | Path) -> dict:
@@ -102,12 +75,12 @@ def run_capture_context(capture: dict, context: dict, out: str | Path) -> dict:
         if context.get("side_view"):  # the same samples through the side camera (ours_2view)
             views.append(("side", "side_sets", deep_merge(cfg, {"camera": {"side_view": True}})))
         for view, key, view_cfg in views:
-            rigs = OneRigAtATime(view_cfg, view, f"mount {pitch:+g}°")
-            try:
-                summary[key][name] = capture_set(subset, out / view / name, rigs, config_hash(view_cfg),
+            prompt = (f"Mount {pitch:+g}°: hang a chain of {{n}} modules (the plan drives one, the others stay at "
+                      "0 V), then press Enter ")
+            with OneRobotAtATime(view_cfg, prompt) as rigs:
+                rig_for = rigs if view == "grid" else lambda n, rigs=rigs, view=view: ViewOf(rigs(n), view)
+                summary[key][name] = capture_set(subset, out / view / name, rig_for, config_hash(view_cfg),
                                                  desc=f"{view} {pitch:+g}°")
-            finally:
-                rigs.close()
     summary["grid_s"] = round(time.perf_counter() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
