@@ -176,9 +176,10 @@ controller_paper_noaug:    # the ablation: same network and budget, no augmentat
   <<: *controller_paper
   variant: paper_noaug
 
-controller_ours: &controller_ours  # same network and budget; canonical frames, near pairs, delta prediction
+controller_ours: &controller_ours  # same network; canonical frames, near pairs, delta prediction
   <<: *controller_paper
   variant: ours
+  iterations: 1200         # not 5000: longer fits single-module crops better and chains worse (issue 7 pilots)
   pairs: near+random
   near_fraction: 0.5       # half the pairs: partner within near_radius_v of the anchor on every muscle
   near_radius_v: 1.0
