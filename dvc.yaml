@@ -299,9 +299,12 @@ stages:
 
   augment_canonical:
     # The same stage for canonical-frame sets: ranges measured in that frame, base lines from the learned segmenter.
+    # The *_none sets (factor 1) train the ours controllers; the augmented ones the reconstructor and the metrics.
     foreach:
       augment_ours: {base: data/learning/base_ours.npz, out: data/learning/augmented_ours.npz}
       augment_2view: {base: data/learning/base_2view.npz, out: data/learning/augmented_2view.npz}
+      augment_ours_none: {base: data/learning/base_ours.npz, out: data/learning/noaug_ours.npz}
+      augment_2view_none: {base: data/learning/base_2view.npz, out: data/learning/noaug_2view.npz}
     do:
       cmd: >-
         python -m src.stages.augment --section ${key} --base ${item.base} --poses data/capture/poses
@@ -324,12 +327,12 @@ stages:
             cache: false
 
   train:
-    # Trains the voltage predictor (with and without augmentation) and the mask reconstructor.
+    # Trains the voltage predictors (paper with and without augmentation, ours without) and the mask reconstructors.
     foreach:
       controller_paper: {data: data/learning/augmented.npz, y: val_mae_volts}
       controller_paper_noaug: {data: data/learning/noaug.npz, y: val_mae_volts}
-      controller_ours: {data: data/learning/augmented_ours.npz, y: val_mae_volts}
-      controller_ours_2view: {data: data/learning/augmented_2view.npz, y: val_mae_volts}
+      controller_ours: {data: data/learning/noaug_ours.npz, y: val_mae_volts}
+      controller_ours_2view: {data: data/learning/noaug_2view.npz, y: val_mae_volts}
       reconstructor: {data: data/learning/augmented.npz, y: val_iou_center}
       reconstructor_ours: {data: data/learning/augmented_ours.npz, y: val_iou_center}
     do:

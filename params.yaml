@@ -154,6 +154,16 @@ side_channel:              # the side view's module silhouette as a 4th mask cha
 augment_2view:             # as augment_ours; one transform for all four channels
   <<: *augment_ours
 
+augment_ours_none: &augment_ours_none  # the set the ours controllers train on: the pairs as captured (factor 1)
+  factor: 1                # augmentation made chains worse for ours, as for paper (README "Learning")
+  rotation_deg: 0
+  translate_frac: 0
+  scale: null
+  seed: 0
+
+augment_2view_none:        # the same for ours_2view
+  <<: *augment_ours_none
+
 controller_paper: &controller_paper   # the paper's voltage predictor, trained on the augmented set
   kind: controller
   variant: paper
@@ -209,7 +219,7 @@ context_gap:               # chain module vs single module at equal voltages, pe
   perception: null         # null: learned; oracle: ground truth
   seed: 0
 
-reconstructor_ours:        # the same, on the canonical-frame set (ours, ours_2view)
+reconstructor_ours:        # the same, on the augmented canonical-frame set (ours, ours_2view)
   <<: *reconstructor
 
 learning_metrics:
@@ -256,6 +266,10 @@ smoke:
     source: oracle
   augment_2view:
     factor: 3
+  augment_ours_none:
+    factor: 1
+  augment_2view_none:
+    factor: 1
   controller_paper: &smoke_controller
     iterations: 6
     batch_size: 16

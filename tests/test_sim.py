@@ -143,3 +143,15 @@ def test_side_view_and_manufacturing_variability():
             rig.settle()
             tips.append(rig.backbone_mm()[-1])
     assert np.linalg.norm(tips[0] - tips[1]) > 0.1  # seeded spread changes the module's response
+
+
+def test_side_camera_leaves_the_front_noise_alone():
+    # Each camera has its own noise stream: turning the side view on must not change any front frame.
+    fronts = []
+    for side in ("false", "true"):
+        cfg = load_rig_config("sim", [f"camera.side_view={side}", "scene.noise_std=0.02"])
+        with SimRig(cfg, 1) as rig:
+            fronts.append([rig.step([v, 0, 0]).image for v in (0.0, 3.0)])
+    for off, on in zip(*fronts, strict=True):
+        np.testing.assert_array_equal(off, on)
+    assert not np.array_equal(fronts[0][0], fronts[0][1])

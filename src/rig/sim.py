@@ -46,7 +46,7 @@ class SimRig(Rig):
         self._base_light = (self.model.light_diffuse.copy(), self.model.vis.headlight.diffuse.copy(),
                             self.model.vis.headlight.ambient.copy())
         self.set_light_gain(float(rig_cfg["scene"]["light_gain"]))
-        self.rng = np.random.default_rng(int(rig_cfg["scene"]["noise_seed"]))
+        self.reseed(int(rig_cfg["scene"]["noise_seed"]))
         self._segment_body = [
             mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"m{m}s{s}")
             for m in range(n_modules) for s in range(self.k)
@@ -70,7 +70,7 @@ class SimRig(Rig):
         images, label_maps = {}, {}
         for cam in self.cameras:
             rgb, lab = self._render(cam)
-            images[cam], label_maps[cam] = self._feedback(rgb, lab)
+            images[cam], label_maps[cam] = self._feedback(rgb, lab, self._noise[cam])
         return Frame(
             image=images["front"],
             volts=self.volts.copy(),
@@ -179,7 +179,8 @@ class SimRig(Rig):
         geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
         return rgb, self._geom_code[geom]
 
-    def _feedback(self, rgb: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _feedback(self, rgb: np.ndarray, lab: np.ndarray,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """What the controller's camera delivers: the affine perturbation, then sensor noise."""
         aff = self.cfg["scene"].get("feedback_affine")
         if aff:
@@ -190,13 +191,17 @@ class SimRig(Rig):
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         sigma = float(self.cfg["scene"]["noise_std"]) * 255.0
         if sigma > 0:
-            noisy = rgb.astype(np.float32) + np.float32(sigma) * self.rng.standard_normal(rgb.shape, np.float32)
+            noisy = rgb.astype(np.float32) + np.float32(sigma) * rng.standard_normal(rgb.shape, np.float32)
             rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         return rgb, lab
 
     def reseed(self, seed: int | list[int]) -> None:
-        """Restart the sensor-noise stream (captures seed it per sample so resumes are identical)."""
-        self.rng = np.random.default_rng(seed)
+        """Restart the sensor-noise streams (captures seed them per sample so resumes are identical).
+
+        Each camera has its own stream, so turning the side camera on leaves every front image as it was.
+        """
+        words = [seed] if isinstance(seed, int) else list(seed)
+        self._noise = {"front": np.random.default_rng(seed), "side": np.random.default_rng([*words, 1])}
 
 
 def feedback_affine_matrix(aff: dict, width: int, height: int) -> np.ndarray:
