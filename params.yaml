@@ -125,7 +125,7 @@ augment:                   # each pair x factor (copy 0 is the original), random
   scale: null              # e.g. [0.9, 1.1] emulates depth motion; off, as in the paper
   seed: 0
 
-augment_none:              # the ablation's data set: the same stage, factor 1
+augment_none: &augment_none  # the ablation's data set: the same stage, factor 1
   factor: 1
   rotation_deg: 0
   translate_frac: 0
@@ -154,15 +154,11 @@ side_channel:              # the side view's module silhouette as a 4th mask cha
 augment_2view:             # as augment_ours; one transform for all four channels
   <<: *augment_ours
 
-augment_ours_none: &augment_ours_none  # the set the ours controllers train on: the pairs as captured (factor 1)
-  factor: 1                # augmentation made chains worse for ours, as for paper (README "Learning")
-  rotation_deg: 0
-  translate_frac: 0
-  scale: null
-  seed: 0
+augment_ours_none:         # the set the ours controllers train on: the pairs as captured (factor 1);
+  <<: *augment_none        # augmentation made chains worse for ours, as for paper (README "Learning")
 
 augment_2view_none:        # the same for ours_2view
-  <<: *augment_ours_none
+  <<: *augment_none
 
 controller_paper: &controller_paper   # the paper's voltage predictor, trained on the augmented set
   kind: controller
