@@ -439,6 +439,7 @@ stages:
         - smoke.evaluate
         - patches
         - perception
+        - side_perception
       outs:
         - reports/experiments/${item}/runs
         - reports/experiments/${item}/targets

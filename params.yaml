@@ -87,6 +87,10 @@ perception:                # run-time choices of the learned perception chain
   module_score_thresh: 0.7 # module detections kept (real modules score >= 0.97; stray half-module
                            # proposals on strongly bent chains 0.5-0.65)
 
+side_perception:           # run-time choice of the side camera's module detection (ours_2view)
+  module_score_floor: 0.2  # the front view sets the count; the side view keeps its best that many down to
+                           # this score: it scores the far modules of chains bent in depth 0.23-0.74
+
 actuator_patches:          # patches cut by the module extractor, labelled from ground truth on the sim
   multi_module: 50         # from N >= 2 pose images
   single_module: 50        # from N = 1 pose images

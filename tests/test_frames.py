@@ -136,3 +136,43 @@ def test_a_known_module_count_drops_a_stray_proposal_before_the_masks_are_formed
     seen = perception.observe(frame, n_modules=2)
     assert seen.n_modules == 2 and seen.boxes[:, 1].tolist() == [2.0, 24.0]
     assert seen.module_masks[0, 2:14].all() and seen.module_masks[1, 24:38].all()  # nothing left to the stray
+
+
+def test_the_side_view_fills_the_front_count_with_a_module_it_scores_low(tmp_path, monkeypatch):
+    import shutil
+
+    import src.perception.pipeline as pipeline
+    from src.control.perception import FramePerception
+    from src.rig.base import Frame
+    from tests.test_experiments_support import write_untrained_segmenters
+
+    write_untrained_segmenters(tmp_path)
+    shutil.copy(tmp_path / "module_segmenter.pt", tmp_path / "module_segmenter_side.pt")
+    probs = np.zeros((3, 40, 20), np.float32)
+    probs[0, 2:20], probs[1, 20:38], probs[2, 26:30] = 0.9, 0.9, 0.9
+    front = {"boxes": np.array([[0, 2, 20, 20], [0, 20, 20, 38]], float), "scores": np.array([0.99, 0.98]),
+             "labels": np.ones(2, int), "masks": probs[:2]}
+    side = {"boxes": np.array([[0, 2, 20, 20], [0, 20, 20, 38], [0, 26, 20, 30]], float),  # far module, a part of it
+            "scores": np.array([0.98, 0.3, 0.15]), "labels": np.ones(3, int), "masks": probs}
+    no_muscles = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0, int),
+                  "masks": np.zeros((0, 96, 96), np.float32)}
+
+    def predict(model, images, device):  # front image all 0, side image all 1, patches otherwise
+        if images[0].shape[:2] != (40, 20):
+            return [no_muscles] * len(images)
+        return [front] if images[0].max() == 0 else [side]
+
+    monkeypatch.setattr(pipeline, "predict", predict)
+    frame = Frame(image=np.zeros((40, 20, 3), np.uint8), volts=np.zeros((2, 3)),
+                  views={"side": np.ones((40, 20, 3), np.uint8)})
+    side_frame = FrameConfig(kind="canonical", image_height=40)
+
+    def perception(floor):
+        return FramePerception("learned", module_ckpt=tmp_path / "module_segmenter.pt",
+                               actuator_ckpt=tmp_path / "actuator_segmenter.pt", module_score_thresh=0.7,
+                               side_frame=side_frame, side_module_ckpt=tmp_path / "module_segmenter_side.pt",
+                               side_score_floor=floor)
+
+    assert len(perception(None).observe(frame, n_modules=2).side_masks) == 1  # the far module is missed
+    seen = perception(0.2).observe(frame, n_modules=2)
+    assert seen.n_modules == 2 and len(seen.side_masks) == 2 and seen.side_masks.any(axis=(1, 2, 3)).all()

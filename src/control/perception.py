@@ -23,13 +23,15 @@ class FramePerception:
     chain takes it from the actuator checkpoint), `module_score_thresh` the learned chain's run-time
     module detection threshold (None: the one recorded at training). `side_frame` adds each module's
     silhouette in the side view, cut in that canonical frame (`Observation.side_masks`): learned, from
-    its own module segmenter `side_module_ckpt`; oracle, from the side view's label map. `frame` is the
-    patch frame the masks are cut in (src/perception/frames.py; default: the paper's box windows)."""
+    its own module segmenter `side_module_ckpt`; oracle, from the side view's label map. The front view
+    sets the module count, so the side view keeps its best that many proposals scoring at least
+    `side_score_floor` (None: the module threshold). `frame` is the patch frame the masks are cut in
+    (src/perception/frames.py; default: the paper's box windows)."""
 
     def __init__(self, kind: str, *, module_ckpt: str | Path | None = None, actuator_ckpt: str | Path | None = None,
                  patch: PatchConfig | None = None, module_score_thresh: float | None = None,
                  side_frame: FrameConfig | None = None, side_module_ckpt: str | Path | None = None,
-                 frame: FrameConfig | None = None) -> None:
+                 frame: FrameConfig | None = None, side_score_floor: float | None = None) -> None:
         if kind not in PERCEPTION_KINDS:
             raise ValueError(f"perception: {kind!r} is not one of {PERCEPTION_KINDS}")
         self.kind = kind
@@ -53,7 +55,10 @@ class FramePerception:
             if side_module_ckpt is None or not Path(side_module_ckpt).is_file():
                 raise FileNotFoundError(f"{side_module_ckpt}: side module segmenter checkpoint not found (run "
                                         "`dvc repro`)")
-            self.side = ModuleDetector(side_module_ckpt, self.learned.device, module_score_thresh)
+            # every call keeps only the front's count, best first, so a lower floor changes nothing while enough
+            # proposals pass the module threshold, and fills in a far module the side segmenter scores low
+            self.side = ModuleDetector(side_module_ckpt, self.learned.device,
+                                       module_score_thresh if side_score_floor is None else side_score_floor)
 
     def observe(self, frame: Frame, n_modules: int | None = None) -> Observation:
         """`n_modules`: the robot's module count when known. The learned chain then keeps at most that many
