@@ -158,8 +158,9 @@ side_channel:              # the side view's module silhouette as a 4th mask cha
 augment_2view:             # as augment_ours; one transform for all four channels
   <<: *augment_ours
 
-augment_ours_none:         # the set the ours controllers train on: the pairs as captured (factor 1);
-  <<: *augment_none        # augmentation made chains worse for ours, as for paper (README "Learning")
+augment_ours_none:         # the set the ours controller trains on: the level grid's pairs as captured
+  <<: *augment_none        # (factor 1); augmentation made chains worse for ours, as for paper, and so did
+  captures: [level]        # the tilted-base and passive-neighbour grids (README "Learning")
 
 augment_2view_none:        # the same for ours_2view
   <<: *augment_none

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from src.learning.augment import augment, module_geometry
+from src.learning.augment import augment, module_geometry, select_captures
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.learning.models import (
     Controller,
@@ -238,3 +238,14 @@ def test_delta_controller_carries_its_frame_and_near_pairs(tmp_path):
     ctrl = Controller.load(tmp_path / "c.pt")
     assert ctrl.meta["frame"]["kind"] == "canonical" and ctrl.meta["near_pairs"]["fraction"] == 0.5
     assert ctrl.meta["predicts"] == "delta" and ctrl.gain == 1.0
+
+
+def test_select_captures_keeps_the_named_captures_and_says_so():
+    ids = ["grid_00000", "grid_00001", "pitch_+10/grid_00000", "context_pitch_-15/grid_00001"]
+    base = MaskSet(np.zeros((4, 3, 8, 8), bool), np.arange(12, dtype=np.float32).reshape(4, 3), np.array([0, 1, 0, 1]),
+                   ids, {"v_max": 5.0})
+    level = select_captures(base, ["level"])
+    assert level.ids == ids[:2] and level.volts[1, 0] == 3 and level.meta["captures"] == ["level"]
+    assert select_captures(base, ["level", "pitch_*"]).ids == ids[:3]
+    with pytest.raises(ValueError, match="no pair matches"):
+        select_captures(base, ["tilted"])

@@ -10,6 +10,7 @@ in their patches across the multi-module pose captures.
 
 from __future__ import annotations
 
+import fnmatch
 import math
 
 import albumentations as A
@@ -69,6 +70,28 @@ def choose_ranges_canonical(measured: dict, single: dict, base_line_error_deg: d
     return {"rotation_deg": float(max(2, math.ceil(base_line_error_deg["p99"]))),
             "translate_frac": round(max(0.01, math.ceil(100 * shift) / 100), 2),
             "scale": [round(1 - spread, 2), round(1 + spread, 2)]}
+
+
+LEVEL = "level"  # the level single-module grid (data/capture): its sample ids carry no capture prefix
+
+
+def capture_of(sample_id: str) -> str:
+    """The capture a sample came from: the id's prefix before '/' (a capture subdirectory, e.g. pitch_+10
+    of data/capture_tilted, context_pitch_-15 of data/capture_context), `level` without one."""
+    return sample_id.split("/", 1)[0] if "/" in sample_id else LEVEL
+
+
+def select_captures(base: MaskSet, patterns: list[str]) -> MaskSet:
+    """The pairs of `base` from the captures matching any of `patterns` (`level`, or shell patterns over
+    the capture prefix such as `pitch_*`); the meta records the patterns."""
+    if not patterns:
+        raise ValueError("captures: name at least one capture (level, pitch_*, context_pitch_*)")
+    captures = [capture_of(i) for i in base.ids]
+    keep = np.array([any(fnmatch.fnmatchcase(c, p) for p in patterns) for c in captures], bool)
+    if not keep.any():
+        raise ValueError(f"captures {patterns}: no pair matches (the set holds {sorted(set(captures))})")
+    ids = [i for i, k in zip(base.ids, keep, strict=True) if k]
+    return MaskSet(base.masks[keep], base.volts[keep], base.base[keep], ids, {**base.meta, "captures": list(patterns)})
 
 
 def augment(base: MaskSet, factor: int, rotation_deg: float, translate_frac: float, scale: list[float] | None,

@@ -3,7 +3,9 @@
     python -m src.stages.augment --section augment --base data/learning/base.npz \
         --poses data/capture/poses --out data/learning/augmented.npz --report reports/learning/augment.json
 
-The same code with `factor: 1` writes the no-augmentation set of the ablation. With
+The same code with `factor: 1` writes the no-augmentation set of the ablation; `captures` keeps only
+the pairs of those captures (`level`: the level grid; `pitch_*`, `context_pitch_*`: tilted bases,
+passive neighbours). With
 `rotation_deg: auto` / `translate_frac: auto` the ranges are chosen from the measured tilt and
 offset of modules in chain patches (modules 2..N of the N ≥ 2 pose captures, true boxes); the
 measured and the chosen ranges both go into the report. A canonical-frame set (ours) is measured in
@@ -25,7 +27,14 @@ from tqdm import tqdm
 from src.config import load_params
 from src.data import atomic
 from src.data.capture import read_manifest
-from src.learning.augment import augment, choose_ranges, choose_ranges_canonical, geometry_stats, summarize
+from src.learning.augment import (
+    augment,
+    choose_ranges,
+    choose_ranges_canonical,
+    geometry_stats,
+    select_captures,
+    summarize,
+)
 from src.learning.maskset import load_maskset, save_maskset
 from src.perception.extractor import PatchConfig, crop_maps, extract_patches
 from src.perception.frames import FrameConfig, module_bases, principal_angle, warp_maps
@@ -92,6 +101,9 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"augment: {args.base} holds no pairs (perception formed no masks; see its report)")
     factor = int(p["factor"])
     report: dict = {"factor": factor, "base_pairs": len(base)}
+    if p.get("captures") is not None:  # only the pairs of these captures (e.g. the level grid)
+        base = select_captures(base, list(p["captures"]))
+        report |= {"captures": list(p["captures"]), "selected_pairs": len(base)}
     rotation, translate, scale = p["rotation_deg"], p["translate_frac"], p.get("scale")
     frame = FrameConfig.from_dict(base.meta.get("frame"))
     if factor > 1 and "auto" in (rotation, translate, scale):
