@@ -8,7 +8,8 @@ drawn from the held-out samples' augmented copies — what a downstream module l
 measured on its own (canonical-frame) sets, on random pairs as the paper's and on near pairs (the
 partner within its training radius), where the current state matters; their sets include the
 tilted-base and the passive-neighbour grids, so their random pairs are also measured on the level samples
-alone and on the passive-neighbour samples alone.
+alone and on the passive-neighbour samples alone, and near pairs on the level samples alone (all that the
+one-camera `ours` trains on).
 """
 
 from __future__ import annotations
@@ -82,6 +83,11 @@ def main(argv: list[str] | None = None) -> None:
                 if not suffix and 0 < len(subset) < len(idx):
                     metrics[f"controller_{variant}_val_{name}_pairs"] = evaluate_controller(
                         ctrl, ms, rng.choice(subset, n), rng.choice(subset, n), int(p["seed"]))
+            if not suffix and 0 < len(level) < len(idx):  # near pairs of the level grid: what `ours` trains on
+                near_rng = np.random.default_rng([int(p["seed"]), 1])  # its own stream: the other figures stay put
+                anchors, partners = PairSampler(level, ms.volts, ms.base, 1.0, near["radius_v"])(near_rng, n)
+                metrics[f"controller_{variant}_val_near_level_pairs"] = evaluate_controller(
+                    ctrl, ms, anchors, partners, int(p["seed"]))
     for name, ms_path in (("reconstructor", data / "augmented.npz"),
                           ("reconstructor_ours", data / "augmented_ours.npz")):
         if not (models / f"{name}.pt").is_file() or not ms_path.is_file():
@@ -99,6 +105,9 @@ def main(argv: list[str] | None = None) -> None:
         if f"{k}_val_near_clean_pairs" in metrics:
             metrics["anchor_dependence_volts"][f"{k}_near_pairs"] = \
                 metrics[f"{k}_val_near_clean_pairs"]["anchor_dependence_volts"]
+        if f"{k}_val_near_level_pairs" in metrics:
+            metrics["anchor_dependence_volts"][f"{k}_near_level_pairs"] = \
+                metrics[f"{k}_val_near_level_pairs"]["anchor_dependence_volts"]
     for section in ("controller_paper", "controller_paper_noaug", "controller_ours", "controller_ours_2view",
                     "reconstructor", "reconstructor_ours"):
         train_report = Path(args.reports) / f"{section}.json"
