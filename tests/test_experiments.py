@@ -20,7 +20,7 @@ from src.data.atomic import write_png
 from src.experiments import metrics as M
 from src.experiments.outputs import STEP_FIELDS
 from src.experiments.runner import ExperimentError, run_experiment
-from src.experiments.summary import build_summary, paired_finals
+from src.experiments.summary import build_summary, paired_finals, paired_tip_errors
 from src.rig.sim import SimRig
 from tests.test_experiments_support import EXPERIMENTS, RecordingSim, experiment_config
 
@@ -117,6 +117,18 @@ def test_ours_and_paper_are_compared_on_the_postures_both_finished():
     # forward failed for paper, so it leaves ours' mean too; the dim-light run is another condition
     assert paired_finals({"runs": runs}, "ours", "paper") == {4: (pytest.approx(0.3), pytest.approx(0.5), 2)}
     assert paired_finals({"runs": runs[:3]}, "ours", "paper") == {}
+
+
+def test_a_perturbed_shape_is_compared_with_nominal_on_the_postures_both_finished():
+    def run(series: str, posture: str, tip: float | None, status: str = "finished") -> dict:
+        return {"series": series, "n_modules": 5, "posture": posture, "trial": 0, "status": status,
+                "final_tip_error_mm": tip}
+
+    runs = [run("ours", "twisted", 80.0), run("ours", "rightward", 200.0), run("ours", "leftward", 60.0),
+            run("ours:affine", "twisted", 100.0), run("ours:affine", "rightward", None, "failed"),
+            run("ours:affine", "leftward", 40.0)]
+    assert paired_tip_errors({"runs": runs}, "ours:affine", "ours", 5) == (70.0, 70.0, 2)  # rightward left out
+    assert paired_tip_errors({"runs": runs}, "ours:affine", "ours", 3) is None
 
 
 def test_user_target_voltages_set_the_module_count(tiny_models, tmp_path):

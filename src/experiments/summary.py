@@ -164,6 +164,18 @@ def paired_finals(exp: dict | None, a: str, b: str) -> dict[int, tuple[float, fl
     return out
 
 
+def paired_tip_errors(exp: dict | None, a: str, b: str, n: int) -> tuple[float, float, int] | None:
+    """Mean final tip error (mm) of series `a` and of `b` at N = n over the (posture, trial) runs both finished."""
+    tips: dict[str, dict[tuple[str, int], float]] = {}
+    for r in exp["runs"] if exp is not None else []:
+        if r.get("status") == "finished" and int(r["n_modules"]) == n and r.get("final_tip_error_mm") is not None:
+            tips.setdefault(r["series"], {})[(r["posture"], int(r["trial"]))] = r["final_tip_error_mm"]
+    common = sorted(set(tips.get(a, {})) & set(tips.get(b, {})))
+    if not common:
+        return None
+    return float(np.mean([tips[a][k] for k in common])), float(np.mean([tips[b][k] for k in common])), len(common)
+
+
 def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
     """(largest N, its results) of a series: the paper's 5-module figures, or the largest N run."""
     if exp is None or not exp["metrics"]["results"].get(series):
@@ -319,6 +331,13 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
                 rc["final_nmse_mean"] <= 1.5 * nominal["final_nmse_mean"]
             rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal | "
                         f"{verdict(ok)} |")
+            if cond == "affine":  # the image metric cannot reach nominal here: the shape is what to judge
+                ot, pt = (paired_tip_errors(exp, f"{v}:{cond}", v, n) for v in (OURS, PAPER))
+                shape = "–" if ot is None else f"{ot[0]:.0f} vs {ot[1]:.0f} mm nominal ({ot[2]} postures)"
+                rows.append(f"| affine, shape: final tip error (N={n}, postures both finished) | {shape} | "
+                            f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal (the "
+                            f"target image is not warped, so image MSE cannot reach nominal) | "
+                            f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
     return rows
 
 
