@@ -24,6 +24,7 @@ import torch
 
 from src.config import load_params
 from src.data import atomic
+from src.learning.augment import LEVEL, capture_of
 from src.learning.maskset import load_maskset
 from src.learning.models import Controller, MaskFiller
 from src.learning.train import PairSampler, evaluate_controller, reconstruction_scores, split_by_base
@@ -77,8 +78,8 @@ def main(argv: list[str] | None = None) -> None:
                 evaluate_controller(ctrl, ms, anchors, partners, int(p["seed"]))
             # the level grid alone, as the paper's pairs are (the tilted-base samples are "pitch_*/...");
             # and the passive-neighbour grid alone ("context_pitch_*/..."), the closest to a chain module
-            level = np.array([i for i in idx if "/" not in ms.ids[i]])
-            context = np.array([i for i in idx if ms.ids[i].startswith("context_")])
+            level = np.array([i for i in idx if capture_of(ms.ids[i]) == LEVEL])
+            context = np.array([i for i in idx if capture_of(ms.ids[i]).startswith("context_")])
             for name, subset in (("level", level), ("context", context)):
                 if not suffix and 0 < len(subset) < len(idx):
                     metrics[f"controller_{variant}_val_{name}_pairs"] = evaluate_controller(
