@@ -141,19 +141,21 @@ def finals_by_n(exp: dict | None, series: str) -> dict[int, float]:
             if r["final_nmse_mean"] is not None}
 
 
-def paired_finals(exp: dict | None, a: str, b: str) -> dict[int, tuple[float, float, int]]:
-    """Per N: mean final NMSE of `a` and of `b` over the (posture, trial) runs that both finished, and how many.
+def paired_finals(exp: dict | None, a: str, b: str, key: str = "final_nmse",
+                  nominal_only: bool = True) -> dict[int, tuple[float, float, int]]:
+    """Per N: mean final `key` of `a` and of `b` over the (posture, trial) runs that both finished, and how many.
 
     A run that fails (a module miscount) drops out of its own series' mean only; comparing the two means
-    over different postures would credit whichever series failed on a hard posture.
+    over different postures would credit whichever series failed on a hard posture. `nominal_only`: runs
+    of the nominal condition only (a perturbed series, `ours:affine`, set `False`).
     """
     if exp is None:
         return {}
     finals: dict[tuple[str, int], dict[tuple[str, int], float]] = {}
     for r in exp["runs"]:
-        if r.get("status") == "finished" and r.get("condition") == "nominal" and r.get("final_nmse") is not None:
-            key = (r["series"], int(r["n_modules"]))
-            finals.setdefault(key, {})[(r["posture"], int(r["trial"]))] = r["final_nmse"]
+        if r.get("status") == "finished" and (not nominal_only or r.get("condition") == "nominal") \
+                and r.get(key) is not None:
+            finals.setdefault((r["series"], int(r["n_modules"])), {})[(r["posture"], int(r["trial"]))] = r[key]
     out = {}
     for n in sorted(n for series, n in finals if series == a):
         runs_a, runs_b = finals[(a, n)], finals.get((b, n), {})
@@ -166,14 +168,7 @@ def paired_finals(exp: dict | None, a: str, b: str) -> dict[int, tuple[float, fl
 
 def paired_tip_errors(exp: dict | None, a: str, b: str, n: int) -> tuple[float, float, int] | None:
     """Mean final tip error (mm) of series `a` and of `b` at N = n over the (posture, trial) runs both finished."""
-    tips: dict[str, dict[tuple[str, int], float]] = {}
-    for r in exp["runs"] if exp is not None else []:
-        if r.get("status") == "finished" and int(r["n_modules"]) == n and r.get("final_tip_error_mm") is not None:
-            tips.setdefault(r["series"], {})[(r["posture"], int(r["trial"]))] = r["final_tip_error_mm"]
-    common = sorted(set(tips.get(a, {})) & set(tips.get(b, {})))
-    if not common:
-        return None
-    return float(np.mean([tips[a][k] for k in common])), float(np.mean([tips[b][k] for k in common])), len(common)
+    return paired_finals(exp, a, b, "final_tip_error_mm", nominal_only=False).get(n)
 
 
 def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
