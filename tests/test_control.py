@@ -194,3 +194,47 @@ def test_a_reconstructor_from_another_frame_is_refused(tmp_path):
         WholeBodyController(perception, predictor, filler=MaskFiller.load(write_reconstructor(tmp_path / "r.pt")))
     same = write_reconstructor(tmp_path / "r2.pt", frame=predictor.meta["frame"])
     assert WholeBodyController(perception, predictor, filler=MaskFiller.load(same)).frame.kind == "canonical"
+
+
+def test_rebase_target_recuts_a_target_patch_on_the_current_base_line():
+    import cv2
+
+    from src.control.controller import rebase_target
+    from src.perception.frames import canonical_matrix
+
+    image = np.zeros((300, 300), np.uint8)
+    image[100:180, 146:154] = 1  # a module hanging straight down from its base point (150, 100)
+    level = canonical_matrix(np.array([150.0, 100.0]), 0.0, 100.0, 96, 0.12)
+    turned = canonical_matrix(np.array([150.0, 100.0]), np.radians(10.0), 100.0, 96, 0.12)
+    target = cv2.warpAffine(image, level, (96, 96), flags=cv2.INTER_NEAREST).astype(bool)[None, None]
+    want = cv2.warpAffine(image, turned, (96, 96), flags=cv2.INTER_NEAREST).astype(bool)
+    got = rebase_target(target, level[None], turned[None], 0.12)[0, 0]
+    assert (got & want).sum() / (got | want).sum() > 0.9 and (got ^ target[0, 0]).sum() > 50
+    np.testing.assert_array_equal(rebase_target(target, level[None], level[None], 0.12), target)
+
+
+def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_path, clean_cfg):
+    from src.control.controller import rebase_target
+    from src.perception.frames import FrameConfig
+
+    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 0.0, variant="ours", gain=1.0))
+    with pytest.raises(ValueError, match="canonical frames"):
+        WholeBodyController(ORACLE, Controller.load(write_constant_controller(tmp_path / "box.pt", 0.0)),
+                            target_in_current_base=True)
+    perception = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH),
+                                 frame=FrameConfig.from_dict(predictor.meta["frame"]))
+    ctl = WholeBodyController(perception, predictor, target_in_current_base=True)
+    seen = []
+    estimate = predictor.estimate
+    predictor.estimate = lambda current, target, volts: seen.append(target) or estimate(current, target, volts)
+    with SimRig(clean_cfg, 2) as rig:
+        ctl.set_target(rig.step([[0, 2, 4], [0, 0, 0]]), 2)  # module 1 bends in the image plane
+        current = rig.step([[0, 0, 0]] * 2)
+        ctl.step(current, np.zeros((2, 3)))
+    target = seen[0]
+    np.testing.assert_array_equal(target[0], ctl.target_masks[0])  # module 1: the mount is level in both
+    assert (target[1] ^ ctl.target_masks[1]).sum() > 50  # module 2: recut on the current, level base line
+    obs = perception.observe(current, 2)
+    np.testing.assert_array_equal(target, rebase_target(ctl.target_masks, ctl.target.matrices, obs.matrices,
+                                                        ctl.frame.base_y))
+

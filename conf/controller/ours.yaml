@@ -7,3 +7,5 @@ defaults:
 
 checkpoint: controller_ours.pt
 reconstructor: reconstructor_ours.pt   # trained on the canonical-frame masks (the paper's is for box patches)
+target_in_current_base: true   # each step, turn module n's target patch onto the current base line, so module n
+                               # makes up for the orientation error above it (docs/experiments.md, `ours`)

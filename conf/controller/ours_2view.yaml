@@ -6,3 +6,4 @@ defaults:
   - _self_
 
 checkpoint: controller_ours_2view.pt
+target_in_current_base: false  # measured no better with the side channel (N = 4, 5: 0.52 / 0.51 vs 0.49 / 0.47)

@@ -12,6 +12,7 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from src.control.perception import FramePerception
@@ -94,7 +95,7 @@ class WholeBodyController(VisualController):
 
     def __init__(self, perception: FramePerception, predictor: Controller, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
-                 name: str = "") -> None:
+                 target_in_current_base: bool = False, name: str = "") -> None:
         v_max = predictor.v_max if v_max is None else float(v_max)
         if abs(v_max - predictor.v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
@@ -116,6 +117,10 @@ class WholeBodyController(VisualController):
         if perception.frame != self.frame:
             raise ValueError(f"controller {name!r}: trained on masks in the {self.frame.kind} frame "
                              f"({self.frame.as_dict()}), its perception cuts {perception.frame.as_dict()}")
+        if target_in_current_base and self.frame.kind != "canonical":
+            raise ValueError(f"controller {name!r}: target_in_current_base needs canonical frames (box patches keep "
+                             "the image's orientation already)")
+        self.target_in_current_base = bool(target_in_current_base)
         self.two_views = "side_frame" in predictor.meta  # the side view's module silhouettes: a 4th channel
         if self.two_views and not perception.uses_side:
             raise ValueError(f"controller {name!r} was trained with a side view: its perception needs the side "
@@ -157,9 +162,39 @@ class WholeBodyController(VisualController):
                                          f"{obs.n_modules}", timing_ms={"perception_ms": perception_ms,
                                                                         "compute_ms": perception_ms})
             masks = np.concatenate([masks, obs.side_masks], 1)
-        v_hat = self.predictor.estimate(masks, self.target_masks, volts)  # all modules in one batch
+        target = self.target_masks
+        if self.target_in_current_base:
+            target = target.copy()
+            target[:, :3] = rebase_target(target[:, :3], self.target.matrices, obs.matrices, self.frame.base_y)
+        v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
         new = control_update(volts, v_hat, self.gain, self.v_max)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
         return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled, timing_ms=timing)
+
+
+def rebase_target(target: np.ndarray, target_mats: np.ndarray, current_mats: np.ndarray, base_y: float) -> np.ndarray:
+    """Target patches (N, C, S, S) turned about their base point from the target's base angle to the current
+    one's: as if cut with the current module's base line (`*_mats`: the image → patch affines).
+
+    Canonical frames level each module on its own base, so module n would copy the target's bend relative to
+    its base and keep whatever orientation error the modules above it leave. Measured in the current base,
+    the target asks module n for the target's direction in the image, so it makes up for that error (within
+    its own bending range), the way the paper's axis-aligned box patches do implicitly.
+    """
+    out = np.zeros_like(target)
+    size = target.shape[-1]
+    q0 = np.array([size / 2.0, base_y * size])  # where canonical_matrix puts the base point
+    for i, (mt, mc) in enumerate(zip(target_mats, current_mats, strict=True)):
+        rot = _rotation(mc) @ np.linalg.inv(_rotation(mt))  # target patch → image directions → current patch
+        warp = np.hstack([rot, (q0 - rot @ q0)[:, None]])
+        for c in range(target.shape[1]):
+            out[i, c] = cv2.warpAffine(target[i, c].astype(np.uint8), warp, (size, size), flags=cv2.INTER_NEAREST) > 0
+    return out
+
+
+def _rotation(mat: np.ndarray) -> np.ndarray:
+    """The rotation part of an image → patch similarity transform."""
+    return mat[:, :2] / np.hypot(mat[0, 0], mat[0, 1])
+

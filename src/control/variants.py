@@ -20,7 +20,7 @@ from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
 
 KEYS = {
-    "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain"},
+    "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain", "target_in_current_base"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 
@@ -65,7 +65,8 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         side_frame = FrameConfig.from_dict(side) if side else None
         return WholeBodyController(_perception(perception_kind, models, patch, cache, frame, side_frame), predictor,
                                    filler=filler,
-                                   gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel, name=name)
+                                   gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel,
+                                   target_in_current_base=bool(variant.get("target_in_current_base", False)), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
     patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))  # used by the oracle only

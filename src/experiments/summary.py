@@ -398,7 +398,9 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
               *paper_rows(exps, load_timings(capture_summary, learning_dir)), "",
               "## Ours against the paper's method (issue 7)", "",
               "`ours`: canonical module frames (level base, fixed scale, neighbours suppressed), near + random "
-              "training pairs predicting Δv, K = 1, trained on the level single-module grid as captured. "
+              "training pairs predicting Δv, K = 1, trained on the level single-module grid as captured; at run "
+              "time each target patch is turned onto the current module's base line, so a module makes up for "
+              "the orientation error of the modules above it. "
               "`ours_2view` adds the side camera's module silhouettes and also trains on the grid on depth-tilted "
               "bases and among passive (0 V) neighbours. Same rig, targets, perception and step budget as `paper`.",
               "",
