@@ -237,4 +237,3 @@ def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_pa
     obs = perception.observe(current, 2)
     np.testing.assert_array_equal(target, rebase_target(ctl.target_masks, ctl.target.matrices, obs.matrices,
                                                         ctl.frame.base_y))
-

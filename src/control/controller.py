@@ -197,4 +197,3 @@ def rebase_target(target: np.ndarray, target_mats: np.ndarray, current_mats: np.
 def _rotation(mat: np.ndarray) -> np.ndarray:
     """The rotation part of an image → patch similarity transform."""
     return mat[:, :2] / np.hypot(mat[0, 0], mat[0, 1])
-
