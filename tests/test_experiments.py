@@ -185,6 +185,23 @@ def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_pa
     assert not rigs[0].sent[-1].any()
 
 
+def test_experiments_average_frames_and_report_the_lower_noise_floor(tiny_models, tmp_path):
+    floors, frames = {}, []
+
+    def factory(cfg, n):
+        frames.append(cfg["frames_per_capture"])
+        return SimRig(cfg, n)
+
+    for k in (16, 1):  # 16: conf/config.yaml; data capture (conf/rig alone) takes 1
+        cfg = experiment_config("structural", tiny_models, tmp_path / f"k{k}", f"rig.frames_per_capture={k}",
+                                "variants=[paper]")
+        run_experiment(cfg, rig_factory=factory)
+        floors[k] = json.loads((tmp_path / f"k{k}" / "metrics.json").read_text())["noise_floor_mse"]["n1_rightward"]
+    assert frames == [16, 1]
+    assert experiment_config("structural", tiny_models, tmp_path)["rig"]["frames_per_capture"] == 16
+    assert floors[1] > 6 * floors[16] > 0  # σ/4: MSE /16, less the 8-bit rounding that stays
+
+
 @pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError])
 def test_rig_vents_when_interrupted_mid_experiment(tiny_models, tmp_path, clean_cfg, error):
     rigs = []

@@ -27,10 +27,12 @@ class StubCamera:
 
     def __init__(self) -> None:
         self.captures = 0
+        self.frames: list[int] = []
         self.closed = False
 
-    def capture(self, volts: np.ndarray) -> Frame:
+    def capture(self, volts: np.ndarray, frames: int = 1) -> Frame:
         self.captures += 1
+        self.frames.append(frames)
         return Frame(image=np.zeros((4, 4, 3), np.uint8), volts=volts)
 
     def close(self) -> None:
@@ -247,6 +249,26 @@ def test_camera_reads_fresh_rgb_frames_and_reports_when_none_come(tmp_path):
     with pytest.raises(CameraError, match=r"returned no frame \(after flushing\)"):
         cam.read()  # frame 4 flushed, then nothing
     cam.close()
+
+
+def test_camera_averages_the_frames_it_is_asked_for(tmp_path):
+    path = tmp_path / "ramp.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for grey in (10, 20, 40, 80, 120, 160, 200):
+        writer.write(np.full((48, 64, 3), grey, np.uint8))
+    writer.release()
+    cam = OpenCVCamera(str(path), 64, 48, fourcc=None, flush_frames=1)  # 10: the check at open, 20 flushed
+    assert abs(float(cam.read(frames=3).mean()) - 80) < 3  # mean of 40, 80, 120
+    with pytest.raises(CameraError, match=r"no frame \(frame 2 of 2 to average\)"):
+        cam.read(frames=2)  # 160 flushed, 200 read, then the video ends
+    cam.close()
+
+
+def test_rig_asks_the_camera_for_frames_per_capture(device):
+    camera = StubCamera()
+    with HardwareRig({**hw_cfg(), "frames_per_capture": 8}, 1, camera=camera, port=device.port) as rig:
+        rig.capture()
+    assert camera.frames == [8]
 
 
 def test_camera_that_opens_but_returns_no_frame_is_a_clear_error():

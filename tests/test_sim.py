@@ -95,6 +95,19 @@ def test_captures_are_deterministic_per_seed(rig_cfg):
     assert 0 < noise.mean() < 4  # σ ≈ 2/255: a low noise floor for the image metric
 
 
+def test_frames_per_capture_divides_the_sensor_noise(rig_cfg):
+    # Two captures of one pose differ only in noise: averaging 16 frames must cut their MSE about 16×.
+    def noise_mse(frames: int) -> float:
+        with SimRig({**rig_cfg, "frames_per_capture": frames}, 1) as rig:
+            a = rig.step([1, 2, 3]).image.astype(float)
+            return float(((a - rig.capture().image) ** 2).mean())
+
+    one, sixteen = noise_mse(1), noise_mse(16)
+    assert 2 < one and 10 < one / sixteen < 25  # not exactly 16: the 8-bit rounding stays (1/6 grey level²)
+    with pytest.raises(ValueError, match="rig.frames_per_capture must be an integer >= 1, got 0"):
+        SimRig({**rig_cfg, "frames_per_capture": 0}, 1)
+
+
 def test_perturbations(clean_cfg):
     volts = np.tile([2.0, 1.0, 3.0], (5, 1))
 

@@ -124,7 +124,7 @@ class WarpedFeedback(Rig):
     """The feedback-affine perturbation in software, for a camera that cannot do it (rig=hardware)."""
 
     def __init__(self, inner: Rig, affine: dict) -> None:
-        super().__init__(inner.n_modules, inner.v_max)
+        super().__init__(inner.n_modules, inner.v_max, inner.frames_per_capture)  # the inner rig averages
         self.inner, self.affine = inner, affine
 
     def _send(self, volts: np.ndarray) -> None:

@@ -49,11 +49,14 @@ class Frame:
 class Rig(ABC):
     """A robot of `n_modules` modules × 3 muscles, commanded in volts in [0, v_max]."""
 
-    def __init__(self, n_modules: int, v_max: float = 5.0) -> None:
+    def __init__(self, n_modules: int, v_max: float = 5.0, frames_per_capture: int = 1) -> None:
         if not 1 <= int(n_modules) <= 5:
             raise ValueError(f"n_modules must be 1..5, got {n_modules!r}")
+        if isinstance(frames_per_capture, bool) or not isinstance(frames_per_capture, int) or frames_per_capture < 1:
+            raise ValueError(f"rig.frames_per_capture must be an integer >= 1, got {frames_per_capture!r}")
         self.n_modules = int(n_modules)
         self.v_max = float(v_max)
+        self.frames_per_capture = frames_per_capture
         self.volts = np.zeros((self.n_modules, 3))
         self._previous_sigterm = None
 
@@ -68,7 +71,8 @@ class Rig(ABC):
 
     @abstractmethod
     def capture(self) -> Frame:
-        """Capture the current image (and, on the sim, ground truth)."""
+        """Capture the current image, the mean of `frames_per_capture` camera frames (and, on the sim,
+        ground truth). The robot is at rest, so averaging k frames only divides the sensor noise by √k."""
 
     def _close(self) -> None:
         """Release devices. Called after the final vent."""

@@ -32,7 +32,9 @@ class CameraError(RigError):
 class FrameSource(Protocol):
     """What the hardware rig captures from: the real camera, or the emulated rig's renderer."""
 
-    def capture(self, volts: np.ndarray) -> Frame: ...
+    def capture(self, volts: np.ndarray, frames: int = 1) -> Frame:
+        """The robot now, as the mean of `frames` camera frames."""
+        ...
 
     def close(self) -> None: ...
 
@@ -104,19 +106,28 @@ class OpenCVCamera:
                               f"that no other program holds the camera")
         return image
 
-    def read(self) -> np.ndarray:
-        """Drop the queued frames, then return the next one as an HxWx3 uint8 RGB image."""
+    def read(self, frames: int = 1) -> np.ndarray:
+        """Drop the queued frames, then return the mean of the next `frames` as an HxWx3 uint8 RGB image."""
         for i in range(self.flush_frames):
             if not self._cap.grab():
                 raise CameraError(f"camera {self.device!r}: returned no frame (flushing frame {i + 1} "
                                   f"of {self.flush_frames})")
         image = self._read_one("after flushing")
+        if frames > 1:  # the robot is at rest: averaging only lowers the sensor noise, by √frames
+            total = image.astype(np.float32)
+            for i in range(1, frames):
+                more = self._read_one(f"frame {i + 1} of {frames} to average")
+                if more.shape != image.shape:
+                    raise CameraError(f"camera {self.device!r}: frame {i + 1} of {frames} is {more.shape}, "
+                                      f"the first was {image.shape}")
+                total += more
+            image = np.rint(total / frames).astype(np.uint8)
         if image.ndim == 2:
             return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
-    def capture(self, volts: np.ndarray) -> Frame:
-        return Frame(image=self.read(), volts=volts)
+    def capture(self, volts: np.ndarray, frames: int = 1) -> Frame:
+        return Frame(image=self.read(frames), volts=volts)
 
     def close(self) -> None:
         self._cap.release()

@@ -271,10 +271,10 @@ class SimCamera:
         self.sim = sim
         self._lock = lock
 
-    def capture(self, volts: np.ndarray) -> Frame:
+    def capture(self, volts: np.ndarray, frames: int = 1) -> Frame:
         with self._lock:
             self.sim.settle()
-            frame = self.sim.capture()
+            frame = self.sim.capture_mean(frames)
         return dataclasses.replace(frame, volts=volts)
 
     def close(self) -> None:

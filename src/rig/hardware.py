@@ -317,7 +317,7 @@ class HardwareRig(Rig):
 
     def __init__(self, rig_cfg: dict, n_modules: int, *, camera: FrameSource | None = None,
                  port: str | None = None) -> None:
-        super().__init__(n_modules, float(rig_cfg["v_max"]))
+        super().__init__(n_modules, float(rig_cfg["v_max"]), rig_cfg.get("frames_per_capture", 1))
         self.cfg = rig_cfg
         self.channels = channel_map(rig_cfg["channel_map"], self.n_modules)
         self.calibration = Calibration.from_config(rig_cfg["dac"], rig_cfg.get("calibration"))
@@ -423,7 +423,7 @@ class HardwareRig(Rig):
 
     def capture(self) -> Frame:
         try:
-            frame = self.camera.capture(self.volts.copy())
+            frame = self.camera.capture(self.volts.copy(), self.frames_per_capture)
         except CameraError:
             self.vent()
             raise

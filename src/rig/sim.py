@@ -15,6 +15,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small dense solves: thread
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import time  # noqa: E402
 
 import cv2  # noqa: E402
@@ -29,7 +30,7 @@ class SimRig(Rig):
     """MuJoCo robot of `n_modules` modules; `rig_cfg` is the composed `conf/rig/sim.yaml`."""
 
     def __init__(self, rig_cfg: dict, n_modules: int) -> None:
-        super().__init__(n_modules, float(rig_cfg["v_max"]))
+        super().__init__(n_modules, float(rig_cfg["v_max"]), rig_cfg.get("frames_per_capture", 1))
         self.cfg = rig_cfg
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(rig_cfg, n_modules))
         self.data = mujoco.MjData(self.model)
@@ -67,10 +68,14 @@ class SimRig(Rig):
             self.solve_static()
 
     def capture(self) -> Frame:
+        return self.capture_mean(self.frames_per_capture)
+
+    def capture_mean(self, frames: int) -> Frame:
+        """The mean of `frames` camera frames of the robot at rest, rendered once (see `_feedback`)."""
         images, label_maps = {}, {}
         for cam in self.cameras:
             rgb, lab = self._render(cam)
-            images[cam], label_maps[cam] = self._feedback(rgb, lab, self._noise[cam])
+            images[cam], label_maps[cam] = self._feedback(rgb, lab, self._noise[cam], frames)
         return Frame(
             image=images["front"],
             volts=self.volts.copy(),
@@ -179,9 +184,13 @@ class SimRig(Rig):
         geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
         return rgb, self._geom_code[geom]
 
-    def _feedback(self, rgb: np.ndarray, lab: np.ndarray,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """What the controller's camera delivers: the affine perturbation, then sensor noise."""
+    def _feedback(self, rgb: np.ndarray, lab: np.ndarray, rng: np.random.Generator,
+                  frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller's camera delivers: the affine perturbation, then sensor noise.
+
+        The render of a still scene is exact, so the mean of `frames` frames differs from one frame only
+        in its noise: Gaussian with σ/√frames, drawn once (the per-frame 8-bit rounding is not modelled).
+        """
         aff = self.cfg["scene"].get("feedback_affine")
         if aff:
             mat = feedback_affine_matrix(aff, self.width, self.height)
@@ -189,7 +198,7 @@ class SimRig(Rig):
                                  borderMode=cv2.BORDER_REPLICATE)
             lab = cv2.warpAffine(lab, mat, (self.width, self.height), flags=cv2.INTER_NEAREST,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        sigma = float(self.cfg["scene"]["noise_std"]) * 255.0
+        sigma = float(self.cfg["scene"]["noise_std"]) * 255.0 / math.sqrt(frames)
         if sigma > 0:
             noisy = rgb.astype(np.float32) + np.float32(sigma) * rng.standard_normal(rgb.shape, np.float32)
             rgb = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
