@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from src.config import ROOT, load_params
+from src.config import ROOT, load_params, load_rig_config
 from src.control import TargetError
 from src.data.atomic import write_png
 from src.experiments import metrics as M
@@ -192,13 +192,16 @@ def test_experiments_average_frames_and_report_the_lower_noise_floor(tiny_models
         frames.append(cfg["frames_per_capture"])
         return SimRig(cfg, n)
 
-    for k in (16, 1):  # 16: conf/config.yaml; data capture (conf/rig alone) takes 1
-        cfg = experiment_config("structural", tiny_models, tmp_path / f"k{k}", f"rig.frames_per_capture={k}",
+    for k in (16, 1):  # 16: conf/config.yaml
+        cfg = experiment_config("structural", tiny_models, tmp_path / f"k{k}", f"frames_per_capture={k}",
                                 "variants=[paper]")
         run_experiment(cfg, rig_factory=factory)
         floors[k] = json.loads((tmp_path / f"k{k}" / "metrics.json").read_text())["noise_floor_mse"]["n1_rightward"]
     assert frames == [16, 1]
-    assert experiment_config("structural", tiny_models, tmp_path)["rig"]["frames_per_capture"] == 16
+    assert experiment_config("structural", tiny_models, tmp_path)["frames_per_capture"] == 16
+    assert "frames_per_capture" not in load_rig_config("sim")  # data capture: one frame per image
+    with pytest.raises(ValueError, match="frames_per_capture: invalid value 0"):
+        run_experiment(experiment_config("structural", tiny_models, tmp_path / "bad", "frames_per_capture=0"))
     assert floors[1] > 6 * floors[16] > 0  # σ/4: MSE /16, less the 8-bit rounding that stays
 
 

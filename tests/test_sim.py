@@ -104,7 +104,7 @@ def test_frames_per_capture_divides_the_sensor_noise(rig_cfg):
 
     one, sixteen = noise_mse(1), noise_mse(16)
     assert 2 < one and 10 < one / sixteen < 25  # not exactly 16: the 8-bit rounding stays (1/6 grey level²)
-    with pytest.raises(ValueError, match="rig.frames_per_capture must be an integer >= 1, got 0"):
+    with pytest.raises(ValueError, match="frames_per_capture must be an integer >= 1, got 0"):
         SimRig({**rig_cfg, "frames_per_capture": 0}, 1)
 
 

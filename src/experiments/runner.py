@@ -97,6 +97,7 @@ def validate(cfg: dict) -> None:
     if drop is not None and (not isinstance(drop, dict) or drop.get("channel") not in MUSCLES):
         raise ValueError(f"{where}: mask_drop must be null or {{channel: left|center|right}}, got {drop!r}")
     for key, ok in (("steps", lambda v: isinstance(v, int) and v >= 1),
+                    ("frames_per_capture", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
                     ("max_skipped_steps", lambda v: isinstance(v, int) and v >= 1),
                     ("initial_volts", lambda v: isinstance(v, int | float) and 0 <= v <= float(cfg["rig"]["v_max"])),
                     ("perception", lambda v: v in (None, "learned", "oracle"))):
@@ -425,7 +426,8 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                            "trials": trials, "conditions": exp["conditions"], "variants": exp["variants"],
                            "mask_drop": exp["mask_drop"], "perception": cfg["perception"], "seed": cfg["seed"],
                            "initial_volts": cfg["initial_volts"], "target": cfg["target"]})
-        pool = RigPool(cfg["rig"], exp["conditions"], rig_factory)
+        # every capture of the experiment averages frames; data capture builds its rigs from conf/rig alone (1 frame)
+        pool = RigPool({**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}, exp["conditions"], rig_factory)
         try:
             for n in sorted({t[0] for t in targets}):
                 captured: list[tuple[int, Target]] = []

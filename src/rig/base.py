@@ -53,7 +53,7 @@ class Rig(ABC):
         if not 1 <= int(n_modules) <= 5:
             raise ValueError(f"n_modules must be 1..5, got {n_modules!r}")
         if isinstance(frames_per_capture, bool) or not isinstance(frames_per_capture, int) or frames_per_capture < 1:
-            raise ValueError(f"rig.frames_per_capture must be an integer >= 1, got {frames_per_capture!r}")
+            raise ValueError(f"frames_per_capture must be an integer >= 1, got {frames_per_capture!r}")
         self.n_modules = int(n_modules)
         self.v_max = float(v_max)
         self.frames_per_capture = frames_per_capture
