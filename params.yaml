@@ -195,11 +195,13 @@ controller_ours: &controller_ours  # same network; canonical frames, near pairs,
   near_fraction: 0.5       # half the pairs: partner within near_radius_v of the anchor on every muscle
   near_radius_v: 1.0
   predicts: delta          # partner - anchor
-  gain: 1.0                # the delta is where to go from here: K = 1 (checked stable in the sim)
+  gain: 0.7                # the delta is where to go from here, but with turned targets (conf/controller/ours.yaml)
+                           # K = 1 overshoots down the chain: repeatability std 0.09 against 0.03 (issue 7 pilots)
 
 controller_ours_2view:     # ours with the side view's silhouettes (11 input channels)
   <<: *controller_ours
   variant: ours_2view
+  gain: 1.0                # its targets are not turned: the full step (checked stable in the sim)
 
 reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set
   kind: reconstructor
