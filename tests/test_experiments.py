@@ -196,7 +196,9 @@ def test_experiments_average_frames_and_report_the_lower_noise_floor(tiny_models
         cfg = experiment_config("structural", tiny_models, tmp_path / f"k{k}", f"frames_per_capture={k}",
                                 "variants=[paper]")
         run_experiment(cfg, rig_factory=factory)
-        floors[k] = json.loads((tmp_path / f"k{k}" / "metrics.json").read_text())["noise_floor_mse"]["n1_rightward"]
+        metrics = json.loads((tmp_path / f"k{k}" / "metrics.json").read_text())
+        assert metrics["frames_per_capture"] == k and metrics["gains"] == {"paper": 0.5}
+        floors[k] = metrics["noise_floor_mse"]["n1_rightward"]
     assert frames == [16, 1]
     assert experiment_config("structural", tiny_models, tmp_path)["frames_per_capture"] == 16
     assert "frames_per_capture" not in load_rig_config("sim")  # data capture: one frame per image

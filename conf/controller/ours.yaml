@@ -1,5 +1,5 @@
 # Ours (issue 7): the paper's network in canonical module frames (level base, fixed scale, neighbours
-# suppressed), trained on near + random pairs to predict the voltage change; gain K = 1 from the
+# suppressed), trained on near + random pairs to predict the voltage change; gain K (0.7) from the
 # checkpoint. The checkpoint's meta carries the frame, so the controller draws the masks the same way.
 defaults:
   - paper

@@ -357,7 +357,8 @@ def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: 
                 run.log_artifact(run_dir / name)
 
 
-def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: float) -> dict:
+def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: float,
+                       gains: dict[str, float]) -> dict:
     exp = cfg["exp"]
     noise = {f"n{s['n_modules']}_{s['posture']}": s["noise_floor_mse"] for s in summaries
              if s["noise_floor_mse"] is not None}
@@ -367,8 +368,8 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
             compute.setdefault(str(s["n_modules"]), []).append(s["compute_ms_mean"])
     return {
         "experiment": exp["name"], "title": exp.get("title", exp["name"]), "rig": cfg["rig"]["kind"],
-        "steps": cfg["steps"], "perception": cfg["perception"] or {k: v.get("perception") for k, v in
-                                                                    exp["variants"].items()},
+        "steps": cfg["steps"], "frames_per_capture": cfg["frames_per_capture"], "gains": gains,
+        "perception": cfg["perception"] or {k: v.get("perception") for k, v in exp["variants"].items()},
         "variants": list(exp["variants"]), "conditions": list(exp["conditions"]),
         "module_counts": sorted({s["n_modules"] for s in summaries}) or exp["module_counts"],
         "postures": list(dict.fromkeys(s["posture"] for s in summaries)) or exp["postures"],
@@ -409,6 +410,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
                                           perception=cfg["perception"], drop_channel=drop, cache=cache)
                    for name, variant in exp["variants"].items() if name in chosen}
+    gains = {name: c.gain for name, c in controllers.items()}  # K in effect (a learned variant: its checkpoint's)
     if any(getattr(c.perception, "uses_side", False) for c in controllers.values()):
         cfg = with_side_view(cfg)
     targets = plan_targets(cfg, controllers)
@@ -454,13 +456,14 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                                          planned, spec.run_id, rows[0]["nmse"] if rows else "-",
                                          summary["final_nmse"], summary["final_tip_error_mm"], summary["status"],
                                          summary["wall_s"])
-                                metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start)
+                                metrics = experiment_metrics(cfg, summaries, planned,
+                                                             time.perf_counter() - t_start, gains)
                                 outputs.write_metrics(metrics)
                                 outputs.write_curves(M.mean_curves(summaries))
                                 _track_run(parent, tracking, exp["name"], summary, rows, outputs, cfg)
         finally:
             pool.close()
-        metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start)
+        metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start, gains)
         outputs.write_metrics(metrics)
         curves = M.mean_curves(summaries)
         outputs.write_curves(curves)

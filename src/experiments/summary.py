@@ -266,6 +266,11 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     return rows
 
 
+def gain_of(exp: dict | None, variant: str) -> float | None:
+    """The gain K a variant ran with (metrics.json `gains`), None when unknown."""
+    return None if exp is None else exp["metrics"].get("gains", {}).get(variant)
+
+
 def ours_rows(exps: dict[str, dict | None]) -> list[str]:
     """Issue 7's targets for `ours`, each beside `paper` on the same runs' conditions."""
     st, rep, pert, pay, ml = (exps.get(k) for k in ("structural", "repeatability", "perturbation", "payload",
@@ -387,7 +392,9 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         return "\n".join(lines)
     m0 = ran[0]["metrics"]
     perception = sorted({json.dumps(e["metrics"]["perception"]) for e in ran})
-    lines += [f"Rig: **{m0['rig']}**; {m0['steps']} control steps per run; perception: "
+    frames = m0.get("frames_per_capture", 1)
+    lines += [f"Rig: **{m0['rig']}**; {m0['steps']} control steps per run; each capture the mean of {frames} camera "
+              f"frame{'s' if frames != 1 else ''}; perception: "
               f"{', '.join(perception)}. Normalized MSE = MSE(target, current) / MSE at step 0 (RGB, 0–255); "
               "mean ± std (sample) over target postures (or trials). \"Steps to 90 %\": first step of the mean "
               "curve reaching 90 % of its final reduction. The noise floor is MSE between two captures of the "
@@ -398,7 +405,8 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
               *paper_rows(exps, load_timings(capture_summary, learning_dir)), "",
               "## Ours against the paper's method (issue 7)", "",
               "`ours`: canonical module frames (level base, fixed scale, neighbours suppressed), near + random "
-              "training pairs predicting Δv, K = 1, trained on the level single-module grid as captured; at run "
+              f"training pairs predicting Δv, K = {fmt(gain_of(exps.get('structural'), OURS), 2)}, trained on the "
+              "level single-module grid as captured; at run "
               "time each target patch is turned onto the current module's base line, so a module makes up for "
               "the orientation error of the modules above it. "
               "`ours_2view` adds the side camera's module silhouettes and also trains on the grid on depth-tilted "
