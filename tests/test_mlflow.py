@@ -87,6 +87,7 @@ def test_mlflow_server_shows_runs_curves_and_artifacts(smoke_suite, tmp_path):
         runs = api.post("/api/2.0/mlflow/runs/search", {"experiment_ids": [exp_id], "max_results": 50})["runs"]
         child = next(r for r in runs if any(t["key"] == "mlflow.parentRunId" for t in r["data"]["tags"]))
         run_id = child["info"]["run_id"]
+        assert {p["key"]: p["value"] for p in child["data"]["params"]}["frames_per_capture"] == "16"
         history = api.get("/api/2.0/mlflow/metrics/get-history", run_id=run_id, metric_key="nmse")["metrics"]
         assert sorted(m["step"] for m in history) == [0, 1, 2]
         assert next(m for m in history if m["step"] == 0)["value"] == 1.0

@@ -343,6 +343,7 @@ def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: 
     name = f"{summary['series']} N={summary['n_modules']} {summary['posture']} t{summary['trial']}"
     with _tracking(enabled, f"experiments/{exp_name}", name, tags=tags, parent=parent) as run:
         run.log_params({**spec_tags, "steps": cfg["steps"], "rig": cfg["rig"]["kind"],
+                        "frames_per_capture": cfg["frames_per_capture"],
                         "controller": cfg["exp"]["variants"][summary["variant"]],
                         "condition_config": cfg["exp"]["conditions"][summary["condition"]] or {}})
         keys = ("mse", "nmse", "backbone_error_mm", "tip_error_mm", "iou_mean", "skipped", "compute_ms")
@@ -427,7 +428,8 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
         parent.log_params({"steps": cfg["steps"], "module_counts": exp["module_counts"], "postures": exp["postures"],
                            "trials": trials, "conditions": exp["conditions"], "variants": exp["variants"],
                            "mask_drop": exp["mask_drop"], "perception": cfg["perception"], "seed": cfg["seed"],
-                           "initial_volts": cfg["initial_volts"], "target": cfg["target"]})
+                           "initial_volts": cfg["initial_volts"], "target": cfg["target"],
+                           "frames_per_capture": cfg["frames_per_capture"], "gains": gains})
         # every capture of the experiment averages frames; data capture builds its rigs from conf/rig alone (1 frame)
         pool = RigPool({**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}, exp["conditions"], rig_factory)
         try:
