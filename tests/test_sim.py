@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from src.config import load_rig_config
+from src.experiments.metrics import image_mse
 from src.rig import labels as L
 from src.rig.sim import SimRig, calibrate
 from src.rig.sim_model import CLOTH_RGBA, MUSCLE_RGBA
@@ -99,8 +100,7 @@ def test_frames_per_capture_divides_the_sensor_noise(rig_cfg):
     # Two captures of one pose differ only in noise: averaging 16 frames must cut their MSE about 16×.
     def noise_mse(frames: int) -> float:
         with SimRig({**rig_cfg, "frames_per_capture": frames}, 1) as rig:
-            a = rig.step([1, 2, 3]).image.astype(float)
-            return float(((a - rig.capture().image) ** 2).mean())
+            return image_mse(rig.step([1, 2, 3]).image, rig.capture().image)
 
     one, sixteen = noise_mse(1), noise_mse(16)
     assert 2 < one and 10 < one / sixteen < 25  # not exactly 16: the 8-bit rounding stays (1/6 grey level²)
