@@ -38,8 +38,13 @@ def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[
     return float(bottom[0]), float(bottom[1])
 
 
-def chain(angles: list[float], base=(150.0, 60.0)) -> tuple[np.ndarray, np.ndarray]:
+def chain(angles: list[float], base=(150.0, 60.0), mount_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`mount_deg`: also draw the rig's mount, a 60 × 16 px grey box the first module hangs from, at that angle."""
     image, labels = np.full((H, W, 3), 150, np.uint8), np.zeros((H, W), np.uint8)
+    if mount_deg is not None:
+        box = cv2.boxPoints(((base[0], base[1] - 8.0), (60.0, 16.0), mount_deg)).round().astype(np.int32)
+        cv2.fillPoly(labels, [box], L.MOUNT)
+        cv2.fillPoly(image, [box], (90, 90, 92))
     for m, a in enumerate(angles):
         base = draw_module(image, labels, m, base, a)
     return image, labels
@@ -59,6 +64,37 @@ def test_base_line_follows_the_dark_plate_between_modules():
     assert angles[0] == 0.0  # module 1 hangs from the level mount
     assert math.degrees(angles[1]) == pytest.approx(20.0, abs=2.0)
     assert math.degrees(angles[3]) == pytest.approx(-10.0, abs=2.0)
+
+
+def rotated(image: np.ndarray, labels: np.ndarray, deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The whole picture turned about its centre, as by a camera rolled about its axis."""
+    mat = cv2.getRotationMatrix2D((W / 2, H / 2), deg, 1.0)
+    return (cv2.warpAffine(image, mat, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+            cv2.warpAffine(labels, mat, (W, H), flags=cv2.INTER_NEAREST, borderValue=0))
+
+
+def test_module_one_follows_the_mount_when_the_camera_rolls():
+    image, labels = chain([10.0, -10.0], mount_deg=0.0)
+    _, level = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
+    assert level[0] == 0.0  # a level mount: exactly the level frame the training grid was cut in
+    _, slight = module_bases(gt_module_masks(labels), band_px=5.0, image=chain([10.0, -10.0], mount_deg=0.5)[0])
+    assert slight[0] == 0.0  # within MOUNT_MIN_ROLL_DEG: level
+    level_points, _ = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
+    turned_img, turned_lab = rotated(image, labels, 30.0)
+    points, turned = module_bases(gt_module_masks(turned_lab), band_px=5.0, image=turned_img)
+    assert math.degrees(turned[0]) == pytest.approx(-30.0, abs=1.5)  # counter-clockwise on screen (y points down)
+    assert math.degrees(turned[1] - turned[0]) == pytest.approx(math.degrees(level[1] - level[0]), abs=2.0)
+    mat = cv2.getRotationMatrix2D((W / 2, H / 2), 30.0, 1.0)
+    assert np.abs(level_points @ mat[:, :2].T + mat[:, 2] - points).max() < 3.0  # the same base points, turned
+    upright, rolled = ORACLE.observe(image, labels, CFG), ORACLE.observe(turned_img, turned_lab, CFG)
+    # without a mount in view the camera's roll cannot be read: module 1 is cut level, so it looks bent
+    bare_img, bare_lab = rotated(*chain([10.0, -10.0]), 30.0)
+    _, bare = module_bases(gt_module_masks(bare_lab), band_px=5.0, image=bare_img)
+    bare_masks = ORACLE.observe(bare_img, bare_lab, CFG).masks
+    assert bare[0] == 0.0
+    for c in range(3):  # 5-px-wide muscles: a pixel of base shift costs IoU
+        assert iou(upright.masks[0, c], rolled.masks[0, c]) > 0.5 > 0.3 > iou(upright.masks[0, c], bare_masks[0, c])
+        assert iou(upright.masks[1, c], rolled.masks[1, c]) > 0.7
 
 
 def test_a_tilted_chain_module_looks_like_a_single_module():

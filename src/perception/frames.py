@@ -4,7 +4,8 @@
                module that shortens or tilts is rescaled and shifted with its box, so the patch hides
                part of what the voltages did (notably the common mode: the shortening).
     canonical  ours: a fixed-scale window hung from the module's base. Module 1 hangs from the rig's
-               level mount; module n > 1 from the plate it shares with module n − 1, whose line is
+               mount, level unless the mount's edge shows the camera rolled (`mount_roll`); module
+               n > 1 from the plate it shares with module n − 1, whose line is
                fitted to the band of module n's mask that borders module n − 1. The patch is rotated
                so that base is level and the base point sits at a fixed place, so every module looks
                like the single modules of the training grid, whatever the bends above it did. Masks are
@@ -27,6 +28,9 @@ import numpy as np
 from src.perception.extractor import background_color
 
 FRAME_KINDS = ("box", "canonical")
+# The mount is level in the rig; a mount edge tilted less than this in the image is taken as level, so a camera
+# that did not move cuts exactly the training frames (the fit's own error on level mounts is far below it).
+MOUNT_MIN_ROLL_DEG = 2.0
 
 
 @dataclass(frozen=True)
@@ -81,18 +85,48 @@ def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px
     return principal_angle(ys[keep], xs[keep], w[keep])
 
 
+def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, reach_px: float,
+               threshold: float = 40.0) -> float | None:
+    """Camera roll (radians) read off the rig's mount: the long side of the non-background blob that touches
+    the top module's topmost pixels (`top_band`, a bool mask) from outside, within `reach_px` of them (the mount
+    is a wide box, level in the rig). None when no elongated blob is there (a rig whose mount is out of view or
+    not a box: taken as level)."""
+    diff = np.abs(image.astype(np.float32) - background_color(image).astype(np.float32)).max(-1) > threshold
+    band = top_band.astype(np.uint8)
+    outside = ~cv2.dilate(top_mask.astype(np.uint8), _disk(3)).astype(bool)
+    region = cv2.dilate(band, _disk(reach_px)).astype(bool) & outside
+    _, comp = cv2.connectedComponents((diff & region).astype(np.uint8), connectivity=8)
+    touching = comp[cv2.dilate(band, _disk(8)).astype(bool) & (comp > 0)]
+    if len(touching) == 0:
+        return None
+    ys, xs = np.nonzero(comp == np.bincount(touching).argmax())
+    if len(xs) < 50:
+        return None
+    # the long side of the blob's smallest enclosing rectangle: the muscles' tops notch the mount's lower edge,
+    # which would tilt a principal axis, not the hull
+    corners = cv2.boxPoints(cv2.minAreaRect(np.stack([xs, ys], 1).astype(np.float32)))
+    sides = [corners[1] - corners[0], corners[2] - corners[1]]
+    long_side, short_side = sorted(sides, key=lambda v: -float(np.hypot(*v)))
+    if np.hypot(*long_side) < 2 * np.hypot(*short_side):  # not clearly elongated: no edge to read a roll from
+        return None
+    angle = math.atan2(float(long_side[1]), float(long_side[0]))
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
 def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | None = None,
-                 plate_dark_frac: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+                 plate_dark_frac: float = 0.3, reach_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Base point (N, 2) (x, y) and base angle (N,) in radians of each module, masks top to bottom.
 
-    Module 1: the top band of its mask, level (the mount is fixed to the rig). Module n > 1: the band
-    of its mask within `band_px` of module n − 1's nearest pixel; its angle is the plate line's, fitted
-    to the dark plate pixels between the two masks when `image` is given (a learned mask's boundary is
-    too smooth to follow a tilted plate), else to the band itself. Without a usable band: the top band,
-    level.
+    Module 1: the top band of its mask, level (the mount is fixed to the rig) unless `image` shows the mount
+    rolled by `MOUNT_MIN_ROLL_DEG` or more (the camera turned about its axis): then at the mount's angle, the
+    band measured across it. Module n > 1: the band of its mask within `band_px` of module n − 1's nearest
+    pixel; its angle is the plate line's, fitted to the dark plate pixels between the two masks when `image`
+    is given (a learned mask's boundary is too smooth to follow a tilted plate), else to the band itself.
+    Without a usable band: the top band, level. `reach_px`: how far from module 1's top the mount is looked for (default 20 bands).
     """
     points = np.zeros((len(module_masks), 2))
     angles = np.zeros(len(module_masks))
+    reach_px = 20 * band_px if reach_px is None else reach_px
     gray = dark = None
     if image is not None:
         gray = image.astype(np.float32).mean(-1)
@@ -102,7 +136,14 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
         if len(xs) == 0:
             continue
         band = None
-        if i > 0 and module_masks[i - 1].any():
+        if i == 0 and gray is not None:
+            top = np.zeros_like(mask, bool)
+            top[ys, xs] = ys <= ys.min() + band_px
+            roll = mount_roll(image, mask, top, reach_px)
+            if roll is not None and abs(math.degrees(roll)) >= MOUNT_MIN_ROLL_DEG:
+                depth = ys * math.cos(roll) - xs * math.sin(roll)  # distance along the rolled module axis
+                band, angles[i] = depth <= depth.min() + band_px, roll
+        elif i > 0 and module_masks[i - 1].any():
             dist = cv2.distanceTransform((~module_masks[i - 1]).astype(np.uint8), cv2.DIST_L2, 3)[ys, xs]
             near = dist <= dist.min() + band_px
             if near.sum() >= 5:
