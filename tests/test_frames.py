@@ -92,6 +92,8 @@ def test_module_one_follows_the_mount_when_the_camera_rolls():
     _, bare = module_bases(gt_module_masks(bare_lab), band_px=5.0, image=bare_img)
     bare_masks = ORACLE.observe(bare_img, bare_lab, CFG).masks
     assert bare[0] == 0.0
+    _, post = module_bases(gt_module_masks(labels), band_px=5.0, image=chain([10.0, -10.0], mount_deg=90.0)[0])
+    assert post[0] == 0.0  # an upright bar above the module is not a rolled mount
     for c in range(3):  # 5-px-wide muscles: a pixel of base shift costs IoU
         assert iou(upright.masks[0, c], rolled.masks[0, c]) > 0.5 > 0.3 > iou(upright.masks[0, c], bare_masks[0, c])
         assert iou(upright.masks[1, c], rolled.masks[1, c]) > 0.7

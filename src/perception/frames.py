@@ -31,6 +31,7 @@ FRAME_KINDS = ("box", "canonical")
 # The mount is level in the rig; a mount edge tilted less than this in the image is taken as level, so a camera
 # that did not move cuts exactly the training frames (the fit's own error on level mounts is far below it).
 MOUNT_MIN_ROLL_DEG = 2.0
+MOUNT_MAX_ROLL_DEG = 45.0  # beyond this the blob is not the mount's edge (a cable, a post): taken as level
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,8 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
     band measured across it. Module n > 1: the band of its mask within `band_px` of module n − 1's nearest
     pixel; its angle is the plate line's, fitted to the dark plate pixels between the two masks when `image`
     is given (a learned mask's boundary is too smooth to follow a tilted plate), else to the band itself.
-    Without a usable band: the top band, level. `reach_px`: how far from module 1's top the mount is looked for (default 20 bands).
+    Without a usable band: the top band, level. `reach_px`: how far from module 1's top the mount is looked
+    for (default 20 bands).
     """
     points = np.zeros((len(module_masks), 2))
     angles = np.zeros(len(module_masks))
@@ -140,7 +142,7 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
             top = np.zeros_like(mask, bool)
             top[ys, xs] = ys <= ys.min() + band_px
             roll = mount_roll(image, mask, top, reach_px)
-            if roll is not None and abs(math.degrees(roll)) >= MOUNT_MIN_ROLL_DEG:
+            if roll is not None and MOUNT_MIN_ROLL_DEG <= abs(math.degrees(roll)) <= MOUNT_MAX_ROLL_DEG:
                 depth = ys * math.cos(roll) - xs * math.sin(roll)  # distance along the rolled module axis
                 band, angles[i] = depth <= depth.min() + band_px, roll
         elif i > 0 and module_masks[i - 1].any():
