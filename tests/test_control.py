@@ -208,9 +208,16 @@ def test_rebase_target_recuts_a_target_patch_on_the_current_base_line():
     turned = canonical_matrix(np.array([150.0, 100.0]), np.radians(10.0), 100.0, 96, 0.12)
     target = cv2.warpAffine(image, level, (96, 96), flags=cv2.INTER_NEAREST).astype(bool)[None, None]
     want = cv2.warpAffine(image, turned, (96, 96), flags=cv2.INTER_NEAREST).astype(bool)
-    got = rebase_target(target, level[None], turned[None], 0.12)[0, 0]
-    assert (got & want).sum() / (got | want).sum() > 0.9 and (got ^ target[0, 0]).sum() > 50
-    np.testing.assert_array_equal(rebase_target(target, level[None], level[None], 0.12), target)
+    mount = canonical_matrix(np.array([150.0, 20.0]), 0.0, 100.0, 96, 0.12)  # module 1, level in both images
+    two = np.concatenate([target, target])
+    got = rebase_target(two, np.stack([mount, level]), np.stack([mount, turned]), 0.12)
+    assert (got[1, 0] & want).sum() / (got[1, 0] | want).sum() > 0.9 and (got[1, 0] ^ target[0, 0]).sum() > 50
+    np.testing.assert_array_equal(got[0], target[0])  # module 1 hangs from the mount: never turned
+    np.testing.assert_array_equal(rebase_target(two, np.stack([mount, level]), np.stack([mount, level]), 0.12), two)
+    # a camera rolled by 10° since the target turns the mount's line too: no module is asked to turn
+    rolled = canonical_matrix(np.array([150.0, 20.0]), np.radians(10.0), 100.0, 96, 0.12)
+    kept = rebase_target(two, np.stack([mount, level]), np.stack([rolled, turned]), 0.12)
+    assert (kept ^ two).sum() <= 4
 
 
 def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_path, clean_cfg):

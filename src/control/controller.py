@@ -180,14 +180,19 @@ def rebase_target(target: np.ndarray, target_mats: np.ndarray, current_mats: np.
 
     Canonical frames level each module on its own base, so module n would copy the target's bend relative to
     its base and keep whatever orientation error the modules above it leave. Measured in the current base,
-    the target asks module n for the target's direction in the image, so it makes up for that error (within
-    its own bending range), the way the paper's axis-aligned box patches do implicitly.
+    the target asks module n for the target's direction relative to the mount, so it makes up for that error
+    (within its own bending range), the way the paper's axis-aligned box patches do implicitly. Directions
+    are taken relative to module 1's base, which is the mount's line in each image: a camera rolled between
+    the target and now turns every image direction alike and asks no module to turn (level mounts: the
+    image's directions, unchanged).
     """
     out = np.zeros_like(target)
     size = target.shape[-1]
     q0 = np.array([size / 2.0, base_y * size])  # where canonical_matrix puts the base point
+    mount = np.linalg.inv(_rotation(current_mats[0])) @ _rotation(target_mats[0])  # current mount → target's
     for i, (mt, mc) in enumerate(zip(target_mats, current_mats, strict=True)):
-        rot = _rotation(mc) @ np.linalg.inv(_rotation(mt))  # target patch → image directions → current patch
+        # target patch → target image → (turned by the roll between the mounts) current image → current patch
+        rot = _rotation(mc) @ np.linalg.inv(_rotation(mt)) @ mount
         warp = np.hstack([rot, (q0 - rot @ q0)[:, None]])
         for c in range(target.shape[1]):
             out[i, c] = cv2.warpAffine(target[i, c].astype(np.uint8), warp, (size, size), flags=cv2.INTER_NEAREST) > 0
