@@ -87,12 +87,16 @@ def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px
 
 
 def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, reach_px: float,
-               threshold: float = 40.0) -> float | None:
-    """Camera roll (radians) read off the rig's mount: the long side of the non-background blob that touches
+               threshold: float = 40.0, grey_spread: float = 30.0) -> float | None:
+    """Camera roll (radians) read off the rig's mount: the long side of the grey non-background blob that touches
     the top module's topmost pixels (`top_band`, a bool mask) from outside, within `reach_px` of them (the mount
     is a wide box, level in the rig). None when no elongated blob is there (a rig whose mount is out of view or
     not a box: taken as level)."""
-    diff = np.abs(image.astype(np.float32) - background_color(image).astype(np.float32)).max(-1) > threshold
+    pixels = image.astype(np.float32)
+    diff = np.abs(pixels - background_color(image).astype(np.float32)).max(-1) > threshold
+    # the mount is grey and the muscles are coloured: a learned mask that misses part of module 1 (a 30° roll
+    # it never saw) leaves muscle pixels that would join the mount's blob
+    diff &= pixels.max(-1) - pixels.min(-1) < grey_spread
     band = top_band.astype(np.uint8)
     outside = ~cv2.dilate(top_mask.astype(np.uint8), _disk(3)).astype(bool)
     region = cv2.dilate(band, _disk(reach_px)).astype(bool) & outside

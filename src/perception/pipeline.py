@@ -116,24 +116,49 @@ class LearnedPerception:
         boxes, module_masks = self.detect_modules(image, keep)
         if len(boxes) == 0:
             return empty_observation(self.patch.size)
-        size, windows, mats, keep = self.patch.size, None, None, None
+        size, windows, mats, keep_px = self.patch.size, None, None, None
         if frame is None or frame.kind == "box":
             patches, windows = extract_patches(image, boxes, self.patch)
         else:
             mats = canonical_matrices(module_masks, frame, size, image)
-            keep = keep_masks(module_masks, mats, frame, size)
-            patches = canonical_patches(image, mats, keep, background_color(image))
+            seen, seen_masks, to_seen = image, module_masks, None
+            if mats[0, 1, 0] != 0.0:  # module 1 not level: the mount shows the camera rolled (frames.mount_roll)
+                seen, to_seen, seen_masks = self._look_level(image, mats, keep)
+                if len(seen_masks) == 0:
+                    return empty_observation(size)
+                mats = canonical_matrices(seen_masks, frame, size, seen)
+                back = cv2.invertAffineTransform(to_seen)
+                h, w = image.shape[:2]
+                module_masks = np.stack([cv2.warpAffine(m.astype(np.uint8), back, (w, h), flags=cv2.INTER_NEAREST) > 0
+                                         for m in seen_masks])
+                boxes = np.array([mask_box(m) if m.any() else (0.0, 0.0, 0.0, 0.0) for m in module_masks], float)
+            keep_px = keep_masks(seen_masks, mats, frame, size)
+            patches = canonical_patches(seen, mats, keep_px, background_color(seen))
+            if to_seen is not None:  # patches were cut from the levelled image; matrices map the camera's
+                mats = np.einsum("nij,jk->nik", mats, np.vstack([to_seen, [0.0, 0.0, 1.0]]))
         dets = predict(self.actuator_model, list(patches), self.device)  # one batched call
         masks = np.zeros((len(boxes), 3, size, size), bool)
         found = np.zeros((len(boxes), 3), bool)
         for i, d in enumerate(dets):
             masks[i], found[i] = order_masks(d["masks"], d["scores"], d["labels"],
                                              float(self.mask_cfg["score_thresh"]), int(self.mask_cfg["min_area_px"]))
-        if keep is not None:  # neighbours never count, even if the segmenter reaches into the blend
-            masks &= keep[:, None]
+        if keep_px is not None:  # neighbours never count, even if the segmenter reaches into the blend
+            masks &= keep_px[:, None]
             found &= masks.reshape(len(masks), 3, -1).any(-1)
         return Observation(boxes, windows, patches, masks, found, module_masks,
                            frame="box" if mats is None else "canonical", matrices=mats)
+
+    def _look_level(self, image: np.ndarray, mats: np.ndarray, keep: int | None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Both segmenters were trained on a level camera, and at a 30° roll the module masks' tops come out
+        ragged enough to shift module 1's base by pixels. So turn the image level about its centre (by module
+        1's base angle, the mount's roll) and look again: (levelled image, the 2×3 camera image → levelled
+        affine, module masks in the levelled image)."""
+        h, w = image.shape[:2]
+        base_angle = -np.degrees(np.arctan2(mats[0, 1, 0], mats[0, 0, 0]))  # canonical_matrix turns by −angle
+        to_seen = cv2.getRotationMatrix2D((w / 2.0, h / 2.0), float(base_angle), 1.0)
+        seen = cv2.warpAffine(image, to_seen, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return seen, to_seen, self.detect_modules(seen, keep)[1]
 
 
 def gt_module_boxes(labels: np.ndarray) -> tuple[list[int], np.ndarray]:
