@@ -16,7 +16,7 @@ LENGTH, GAP = 60.0, 4.0
 
 
 def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[float, float],
-                angle_deg: float) -> tuple[float, float]:
+                angle_deg: float, colour: tuple[int, int, int] = (120, 80, 50)) -> tuple[float, float]:
     """Three 8-px-wide muscles hanging from `base` at `angle_deg` (0: straight down) and the dark plate below
     them; returns the next module's base."""
     a = math.radians(angle_deg)
@@ -30,7 +30,7 @@ def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[
     for c, offset in enumerate((-12.0, 0.0, 12.0)):
         poly = quad(np.array(base) + offset * across, 4.0, LENGTH)
         cv2.fillPoly(labels, [poly], L.muscle_code(module, c))
-        cv2.fillPoly(image, [poly], (120, 80, 50))
+        cv2.fillPoly(image, [poly], colour)
     plate = quad(np.array(base) + LENGTH * down, 18.0, GAP)
     cv2.fillPoly(labels, [plate], L.PLATE + module)
     cv2.fillPoly(image, [plate], (15, 15, 15))
@@ -38,15 +38,17 @@ def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[
     return float(bottom[0]), float(bottom[1])
 
 
-def chain(angles: list[float], base=(150.0, 60.0), mount_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """`mount_deg`: also draw the rig's mount, a 60 × 16 px grey box the first module hangs from, at that angle."""
+def chain(angles: list[float], base=(150.0, 60.0), mount_deg: float | None = None,
+          colours: list[tuple[int, int, int]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`mount_deg`: also draw the rig's mount, a 60 × 16 px grey box the first module hangs from, at that angle;
+    `colours`: one muscle colour per module (default: all brown)."""
     image, labels = np.full((H, W, 3), 150, np.uint8), np.zeros((H, W), np.uint8)
     if mount_deg is not None:
         box = cv2.boxPoints(((base[0], base[1] - 8.0), (60.0, 16.0), mount_deg)).round().astype(np.int32)
         cv2.fillPoly(labels, [box], L.MOUNT)
         cv2.fillPoly(image, [box], (90, 90, 92))
     for m, a in enumerate(angles):
-        base = draw_module(image, labels, m, base, a)
+        base = draw_module(image, labels, m, base, a, *([colours[m]] if colours else []))
     return image, labels
 
 
@@ -97,6 +99,40 @@ def test_module_one_follows_the_mount_when_the_camera_rolls():
     for c in range(3):  # 5-px-wide muscles: a pixel of base shift costs IoU
         assert iou(upright.masks[0, c], rolled.masks[0, c]) > 0.5 > 0.3 > iou(upright.masks[0, c], bare_masks[0, c])
         assert iou(upright.masks[1, c], rolled.masks[1, c]) > 0.7
+
+
+def test_learned_perception_looks_at_a_rolled_camera_level(tmp_path, monkeypatch):
+    import src.perception.pipeline as pipeline
+    from src.perception.extractor import mask_box
+    from tests.test_experiments_support import write_untrained_segmenters
+
+    write_untrained_segmenters(tmp_path)  # real checkpoints; the detections are replaced below
+    colours = [(120, 80, 50), (160, 110, 40)]
+    image, labels = chain([10.0, -10.0], mount_deg=0.0, colours=colours)
+    seen = []
+
+    def detect_by_colour(img: np.ndarray, keep: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A module detector that finds every module whatever the roll: its muscle colour."""
+        seen.append(img)
+        masks = np.stack([np.abs(img.astype(int) - c).max(-1) <= 3 for c in colours])
+        return np.stack([mask_box(m) for m in masks]), masks
+
+    perception = pipeline.LearnedPerception(tmp_path / "module_segmenter.pt", tmp_path / "actuator_segmenter.pt", "cpu")
+    monkeypatch.setattr(perception, "detect_modules", detect_by_colour)
+    monkeypatch.setattr(pipeline, "predict", lambda model, images, device: [
+        {"masks": np.zeros((0, 1, 1)), "scores": np.zeros(0), "labels": np.zeros(0, int)} for _ in images])
+    upright = perception.observe(image, CFG)
+    assert len(seen) == 1  # a level mount: one look
+    turned_img, _ = rotated(image, labels, 30.0)
+    rolled = perception.observe(turned_img, CFG)
+    assert len(seen) == 3 and rolled.n_modules == 2  # a second look, through the levelled image
+    roll = np.vstack([cv2.getRotationMatrix2D((W / 2, H / 2), 30.0, 1.0), [0, 0, 1]])
+    for m in range(2):  # the same patch frames as the upright camera's, mapped through the roll
+        got = rolled.matrices[m] @ roll
+        assert np.abs(got[:, :2] - upright.matrices[m][:, :2]).max() < 0.02
+        assert np.abs(got[:, 2] - upright.matrices[m][:, 2]).max() < 3.0  # patch px (two resamplings fray the bars)
+    turned_masks = detect_by_colour(turned_img)[1]
+    assert rolled.module_masks.shape == (2, H, W) and (rolled.module_masks[0] & turned_masks[0]).sum() > 100
 
 
 def test_a_tilted_chain_module_looks_like_a_single_module():
