@@ -119,7 +119,7 @@ def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, re
 
 
 def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | None = None,
-                 plate_dark_frac: float = 0.3, reach_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 plate_dark_frac: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     """Base point (N, 2) (x, y) and base angle (N,) in radians of each module, masks top to bottom.
 
     Module 1: the top band of its mask, level (the mount is fixed to the rig) unless `image` shows the mount
@@ -127,12 +127,10 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
     band measured across it. Module n > 1: the band of its mask within `band_px` of module n − 1's nearest
     pixel; its angle is the plate line's, fitted to the dark plate pixels between the two masks when `image`
     is given (a learned mask's boundary is too smooth to follow a tilted plate), else to the band itself.
-    Without a usable band: the top band, level. `reach_px`: how far from module 1's top the mount is looked
-    for (default 20 bands).
+    Without a usable band: the top band, level.
     """
     points = np.zeros((len(module_masks), 2))
     angles = np.zeros(len(module_masks))
-    reach_px = 20 * band_px if reach_px is None else reach_px
     gray = dark = None
     if image is not None:
         gray = image.astype(np.float32).mean(-1)
@@ -145,7 +143,7 @@ def module_bases(module_masks: np.ndarray, band_px: float, image: np.ndarray | N
         if i == 0 and gray is not None:
             top = np.zeros_like(mask, bool)
             top[ys, xs] = ys <= ys.min() + band_px
-            roll = mount_roll(image, mask, top, reach_px)
+            roll = mount_roll(image, mask, top, 20 * band_px)  # 20 bands: a window's side, the whole mount
             if roll is not None and MOUNT_MIN_ROLL_DEG <= abs(math.degrees(roll)) <= MOUNT_MAX_ROLL_DEG:
                 depth = ys * math.cos(roll) - xs * math.sin(roll)  # distance along the rolled module axis
                 band, angles[i] = depth <= depth.min() + band_px, roll

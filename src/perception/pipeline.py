@@ -123,15 +123,10 @@ class LearnedPerception:
             mats = canonical_matrices(module_masks, frame, size, image)
             seen, seen_masks, to_seen = image, module_masks, None
             if mats[0, 1, 0] != 0.0:  # module 1 not level: the mount shows the camera rolled (frames.mount_roll)
-                seen, to_seen, seen_masks = self._look_level(image, mats, keep)
+                seen, to_seen, seen_masks, boxes, module_masks = self._look_level(image, mats, keep)
                 if len(seen_masks) == 0:
                     return empty_observation(size)
                 mats = canonical_matrices(seen_masks, frame, size, seen)
-                back = cv2.invertAffineTransform(to_seen)
-                h, w = image.shape[:2]
-                module_masks = np.stack([cv2.warpAffine(m.astype(np.uint8), back, (w, h), flags=cv2.INTER_NEAREST) > 0
-                                         for m in seen_masks])
-                boxes = np.array([mask_box(m) if m.any() else (0.0, 0.0, 0.0, 0.0) for m in module_masks], float)
             keep_px = keep_masks(seen_masks, mats, frame, size)
             patches = canonical_patches(seen, mats, keep_px, background_color(seen))
             if to_seen is not None:  # patches were cut from the levelled image; matrices map the camera's
@@ -148,17 +143,21 @@ class LearnedPerception:
         return Observation(boxes, windows, patches, masks, found, module_masks,
                            frame="box" if mats is None else "canonical", matrices=mats)
 
-    def _look_level(self, image: np.ndarray, mats: np.ndarray, keep: int | None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _look_level(self, image: np.ndarray, mats: np.ndarray, keep: int | None) -> tuple[np.ndarray, ...]:
         """Both segmenters were trained on a level camera, and at a 30° roll the module masks' tops come out
         ragged enough to shift module 1's base by pixels. So turn the image level about its centre (by module
         1's base angle, the mount's roll) and look again: (levelled image, the 2×3 camera image → levelled
-        affine, module masks in the levelled image)."""
+        affine, module masks in the levelled image, and the boxes and masks back in the camera's image)."""
         h, w = image.shape[:2]
         base_angle = -np.degrees(np.arctan2(mats[0, 1, 0], mats[0, 0, 0]))  # canonical_matrix turns by −angle
         to_seen = cv2.getRotationMatrix2D((w / 2.0, h / 2.0), float(base_angle), 1.0)
         seen = cv2.warpAffine(image, to_seen, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return seen, to_seen, self.detect_modules(seen, keep)[1]
+        seen_masks = self.detect_modules(seen, keep)[1]
+        back = cv2.invertAffineTransform(to_seen)
+        masks = np.stack([cv2.warpAffine(m.astype(np.uint8), back, (w, h), flags=cv2.INTER_NEAREST) > 0
+                          for m in seen_masks]).reshape(len(seen_masks), h, w)
+        boxes = np.array([mask_box(m) if m.any() else (0.0, 0.0, 0.0, 0.0) for m in masks], float).reshape(-1, 4)
+        return seen, to_seen, seen_masks, boxes, masks
 
 
 def gt_module_boxes(labels: np.ndarray) -> tuple[list[int], np.ndarray]:
