@@ -77,11 +77,10 @@ def rotated(image: np.ndarray, labels: np.ndarray, deg: float) -> tuple[np.ndarr
 
 def test_module_one_follows_the_mount_when_the_camera_rolls():
     image, labels = chain([10.0, -10.0], mount_deg=0.0)
-    _, level = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
+    level_points, level = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
     assert level[0] == 0.0  # a level mount: exactly the level frame the training grid was cut in
     _, slight = module_bases(gt_module_masks(labels), band_px=5.0, image=chain([10.0, -10.0], mount_deg=0.5)[0])
     assert slight[0] == 0.0  # within MOUNT_MIN_ROLL_DEG: level
-    level_points, _ = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
     turned_img, turned_lab = rotated(image, labels, 30.0)
     points, turned = module_bases(gt_module_masks(turned_lab), band_px=5.0, image=turned_img)
     assert math.degrees(turned[0]) == pytest.approx(-30.0, abs=1.5)  # counter-clockwise on screen (y points down)
