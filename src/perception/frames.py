@@ -74,11 +74,28 @@ def _disk(radius: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+def _window(mask: np.ndarray, margin: int, shape: tuple[int, ...]) -> tuple[slice | None, slice | None]:
+    """Row and column slices of `mask`'s bounding box grown by `margin` px, clipped to `shape`; (None, None) if
+    the mask is empty. Morphology within that distance of the mask gives the same pixels as on the whole image."""
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return None, None
+    return (slice(max(0, ys.min() - margin), min(shape[0], ys.max() + margin + 1)),
+            slice(max(0, xs.min() - margin), min(shape[1], xs.max() + margin + 1)))
+
+
 def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px: float, dark: float) -> float | None:
     """Angle of the dark plate between two neighbouring module masks: a darkness-weighted line fit to the
     pixels within `reach_px` of both. None when too few dark pixels are there."""
-    junction = cv2.dilate(upper.astype(np.uint8), _disk(reach_px)) & cv2.dilate(lower.astype(np.uint8), _disk(reach_px))
+    disk = _disk(reach_px)
+    # the junction lies within reach of `lower`; upper pixels farther than twice that cannot reach it
+    rows, cols = _window(lower, 2 * (disk.shape[0] // 2) + 1, lower.shape)
+    if rows is None:
+        return None
+    junction = (cv2.dilate(upper[rows, cols].astype(np.uint8), disk)
+                & cv2.dilate(lower[rows, cols].astype(np.uint8), disk))
     ys, xs = np.nonzero(junction)
+    ys, xs = ys + rows.start, xs + cols.start
     w = np.clip(dark - gray[ys, xs], 0, None)
     if (w > 0).sum() < 20:
         return None
@@ -92,19 +109,27 @@ def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, re
     the top module's topmost pixels (`top_band`, a bool mask) from outside, within `reach_px` of them (the mount
     is a wide box, level in the rig). None when no elongated blob is there (a rig whose mount is out of view or
     not a box: taken as level)."""
-    pixels = image.astype(np.float32)
+    # everything below happens within reach of the band: work in that window only; the margin covers the
+    # 3-px grown mask
+    rows, cols = _window(top_band, int(math.ceil(reach_px)) + 4, top_band.shape)
+    if rows is None:
+        return None
+    pixels = image[rows, cols].astype(np.float32)
     diff = np.abs(pixels - background_color(image).astype(np.float32)).max(-1) > threshold
     # the mount is grey and the muscles are coloured: a learned mask that misses part of module 1 (a 30° roll
     # it never saw) leaves muscle pixels that would join the mount's blob
     diff &= pixels.max(-1) - pixels.min(-1) < grey_spread
-    band = top_band.astype(np.uint8)
-    outside = ~cv2.dilate(top_mask.astype(np.uint8), _disk(3)).astype(bool)
-    region = cv2.dilate(band, _disk(reach_px)).astype(bool) & outside
+    band = top_band[rows, cols].astype(np.uint8)
+    outside = ~cv2.dilate(top_mask[rows, cols].astype(np.uint8), _disk(3)).astype(bool)
+    # within reach of the band: a distance transform, as a dilation by a window-sized disk costs more than
+    # the rest of the frame fit
+    region = (cv2.distanceTransform(1 - band, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= reach_px) & outside
     _, comp = cv2.connectedComponents((diff & region).astype(np.uint8), connectivity=8)
     touching = comp[cv2.dilate(band, _disk(8)).astype(bool) & (comp > 0)]
     if len(touching) == 0:
         return None
     ys, xs = np.nonzero(comp == np.bincount(touching).argmax())
+    ys, xs = ys + rows.start, xs + cols.start
     if len(xs) < 50:
         return None
     # the long side of the blob's smallest enclosing rectangle: the muscles' tops notch the mount's lower edge,
