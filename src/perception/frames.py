@@ -74,14 +74,15 @@ def _disk(radius: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
-def _window(mask: np.ndarray, margin: int, shape: tuple[int, ...]) -> tuple[slice | None, slice | None]:
-    """Row and column slices of `mask`'s bounding box grown by `margin` px, clipped to `shape`; (None, None) if
-    the mask is empty. Morphology within that distance of the mask gives the same pixels as on the whole image."""
+def _window(mask: np.ndarray, margin: int) -> tuple[slice | None, slice | None]:
+    """Row and column slices of `mask`'s bounding box grown by `margin` px, clipped to the image; (None, None)
+    if the mask is empty. Morphology within that distance of the mask gives the same pixels as on the whole
+    image."""
     ys, xs = np.nonzero(mask)
     if len(ys) == 0:
         return None, None
-    return (slice(max(0, ys.min() - margin), min(shape[0], ys.max() + margin + 1)),
-            slice(max(0, xs.min() - margin), min(shape[1], xs.max() + margin + 1)))
+    return (slice(max(0, ys.min() - margin), min(mask.shape[0], ys.max() + margin + 1)),
+            slice(max(0, xs.min() - margin), min(mask.shape[1], xs.max() + margin + 1)))
 
 
 def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px: float, dark: float) -> float | None:
@@ -89,7 +90,7 @@ def plate_angle(gray: np.ndarray, upper: np.ndarray, lower: np.ndarray, reach_px
     pixels within `reach_px` of both. None when too few dark pixels are there."""
     disk = _disk(reach_px)
     # the junction lies within reach of `lower`; upper pixels farther than twice that cannot reach it
-    rows, cols = _window(lower, 2 * (disk.shape[0] // 2) + 1, lower.shape)
+    rows, cols = _window(lower, 2 * (disk.shape[0] // 2) + 1)
     if rows is None:
         return None
     junction = (cv2.dilate(upper[rows, cols].astype(np.uint8), disk)
@@ -111,7 +112,7 @@ def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, re
     not a box: taken as level)."""
     # everything below happens within reach of the band: work in that window only; the margin covers the
     # 3-px grown mask
-    rows, cols = _window(top_band, int(math.ceil(reach_px)) + 4, top_band.shape)
+    rows, cols = _window(top_band, int(math.ceil(reach_px)) + 4)
     if rows is None:
         return None
     pixels = image[rows, cols].astype(np.float32)
