@@ -86,6 +86,8 @@ module_segmenter_side:     # the same segmenter for the side camera (ours_2view)
 perception:                # run-time choices of the learned perception chain
   module_score_thresh: 0.7 # module detections kept (real modules score >= 0.97; stray half-module
                            # proposals on strongly bent chains 0.5-0.65)
+  module_fill_floor: 0.5   # with the robot's module count known (control), proposals down to this fill the count
+                           # when fewer pass the threshold (a far, bent module scored 0.66); never displace one
 
 side_perception:           # run-time choice of the side camera's module detection (ours_2view)
   module_score_floor: 0.2  # the front view sets the count; the side view keeps its best that many down to

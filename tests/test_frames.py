@@ -184,6 +184,28 @@ def test_module_detector_keeps_the_best_n_and_makes_masks_disjoint(tmp_path, mon
     assert kept[1, 24:26].all()
 
 
+def test_a_known_module_count_is_filled_from_below_the_threshold_but_never_displaces(tmp_path, monkeypatch):
+    import src.perception.pipeline as pipeline
+    from tests.test_experiments_support import write_untrained_segmenters
+
+    write_untrained_segmenters(tmp_path)
+    probs = np.zeros((4, 60, 20), np.float32)
+    probs[0, 2:14], probs[1, 14:28], probs[2, 28:42], probs[3, 42:56] = 0.9, 0.9, 0.9, 0.9
+    boxes = np.array([[0, 2, 20, 14], [0, 14, 20, 28], [0, 28, 20, 42], [0, 42, 20, 56]], float)
+    det = {"boxes": boxes, "scores": np.array([0.99, 0.98, 0.66, 0.3]), "labels": np.ones(4, int), "masks": probs}
+    monkeypatch.setattr(pipeline, "predict", lambda model, images, device: [det])
+    image = np.zeros((60, 20, 3), np.uint8)
+    detector = pipeline.ModuleDetector(tmp_path / "module_segmenter.pt", "cpu", score_thresh=0.7, fill_floor=0.5)
+    assert len(detector.detect(image)[0]) == 2  # the count unknown: the threshold alone
+    assert detector.detect(image, keep=3)[0][:, 1].tolist() == [2.0, 14.0, 28.0]  # 0.66 fills the third
+    assert len(detector.detect(image, keep=4)[0]) == 3  # 0.3 is under the floor: still a miscount
+    assert len(detector.detect(image, keep=2)[0]) == 2  # enough passed: nothing below joins
+    unfilled = pipeline.ModuleDetector(tmp_path / "module_segmenter.pt", "cpu", score_thresh=0.7)
+    assert len(unfilled.detect(image, keep=3)[0]) == 2
+    det["scores"] = np.array([0.99, 0.98, 0.95, 0.66])  # three passed: a fourth proposal cannot displace one
+    assert detector.detect(image, keep=3)[0][:, 1].tolist() == [2.0, 14.0, 28.0]
+
+
 def test_a_known_module_count_drops_a_stray_proposal_before_the_masks_are_formed(tmp_path, monkeypatch):
     import src.perception.pipeline as pipeline
     from src.control.perception import FramePerception

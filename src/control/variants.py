@@ -30,14 +30,16 @@ def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame:
     """Variants that perceive alike share one perception (the segmenters load once)."""
     key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame)
     if key not in cache:
-        thresh = floor = None
+        thresh = fill = floor = None
         if kind == "learned":  # run-time choices whose home is params.yaml `perception`, `side_perception`
-            thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+            runtime = load_params("perception", ROOT / "params.yaml")
+            thresh, fill = float(runtime["module_score_thresh"]), float(runtime["module_fill_floor"])
             floor = float(load_params("side_perception", ROOT / "params.yaml")["module_score_floor"])
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
                                      actuator_ckpt=models / "actuator_segmenter.pt", patch=patch,
                                      module_score_thresh=thresh, frame=frame, side_frame=side_frame,
-                                     side_module_ckpt=models / "module_segmenter_side.pt", side_score_floor=floor)
+                                     side_module_ckpt=models / "module_segmenter_side.pt", side_score_floor=floor,
+                                     module_fill_floor=fill)
     return cache[key]
 
 
