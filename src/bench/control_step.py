@@ -77,9 +77,11 @@ def _timed_steps(ctl: WholeBodyController, target, current, n: int, repeats: int
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
-    thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+    runtime = load_params("perception", ROOT / "params.yaml")  # the experiments' run-time choices
+    thresh, fill = float(runtime["module_score_thresh"]), float(runtime["module_fill_floor"])
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
-                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh)
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
+                                 module_fill_floor=fill)
     predictor, predictor_src = _predictor(perception.patch.as_dict())
     filler, filler_src = _filler()
     worst = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench")
@@ -100,7 +102,7 @@ def main(repeats: int = 5) -> None:
         plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
         parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
                          for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
-    latency_ours, ours_src = _ours_latency(thresh, cfg, postures, repeats)
+    latency_ours, ours_src = _ours_latency(thresh, fill, cfg, postures, repeats)
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
         "latency_ms_ours": latency_ours, "controller_ours": ours_src,
@@ -111,7 +113,7 @@ def main(repeats: int = 5) -> None:
     })
 
 
-def _ours_latency(thresh: float, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
+def _ours_latency(thresh: float, fill: float, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
     """Worst-case step latency of `ours` by N (None without its checkpoints)."""
     path, filler_path = MODELS / "controller_ours.pt", MODELS / "reconstructor_ours.pt"
     if not (path.is_file() and filler_path.is_file()):
@@ -119,7 +121,7 @@ def _ours_latency(thresh: float, cfg: dict, postures: dict, repeats: int) -> tup
     predictor, filler = Controller.load(path), MaskFiller.load(filler_path)
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
                                  actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
-                                 frame=FrameConfig.from_dict(predictor.meta["frame"]))
+                                 module_fill_floor=fill, frame=FrameConfig.from_dict(predictor.meta["frame"]))
     ctl = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench-ours")
     out = {}
     for n in range(1, 6):
