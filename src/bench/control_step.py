@@ -22,6 +22,7 @@ from src.bench import write_report
 from src.config import ROOT, load_params, load_rig_config
 from src.control.controller import WholeBodyController
 from src.control.perception import FramePerception
+from src.control.variants import learned_perception_choices
 from src.experiments.config import compose_config
 from src.experiments.targets import posture_volts
 from src.learning.models import Controller, MaskFiller, Reconstructor, build_predictor
@@ -77,11 +78,9 @@ def _timed_steps(ctl: WholeBodyController, target, current, n: int, repeats: int
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
-    runtime = load_params("perception", ROOT / "params.yaml")  # the experiments' run-time choices
-    thresh, fill = float(runtime["module_score_thresh"]), float(runtime["module_fill_floor"])
+    choices = learned_perception_choices()  # the experiments' run-time choices
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
-                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
-                                 module_fill_floor=fill)
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", **choices)
     predictor, predictor_src = _predictor(perception.patch.as_dict())
     filler, filler_src = _filler()
     worst = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench")
@@ -102,7 +101,7 @@ def main(repeats: int = 5) -> None:
         plain_latency[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs["plain"]), 1)
         parts[str(n)] = {k: round(statistics.median(r.timing_ms.get(k, 0.0) for r in runs["worst"]), 1)
                          for k in ("perception_ms", "reconstruct_ms", "predict_ms")}
-    latency_ours, ours_src = _ours_latency(thresh, fill, cfg, postures, repeats)
+    latency_ours, ours_src = _ours_latency(choices, cfg, postures, repeats)
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
         "latency_ms_ours": latency_ours, "controller_ours": ours_src,
@@ -113,15 +112,15 @@ def main(repeats: int = 5) -> None:
     })
 
 
-def _ours_latency(thresh: float, fill: float, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
+def _ours_latency(choices: dict, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
     """Worst-case step latency of `ours` by N (None without its checkpoints)."""
     path, filler_path = MODELS / "controller_ours.pt", MODELS / "reconstructor_ours.pt"
     if not (path.is_file() and filler_path.is_file()):
         return None, "models/controller_ours.pt or reconstructor_ours.pt not there yet"
     predictor, filler = Controller.load(path), MaskFiller.load(filler_path)
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
-                                 actuator_ckpt=MODELS / "actuator_segmenter.pt", module_score_thresh=thresh,
-                                 module_fill_floor=fill, frame=FrameConfig.from_dict(predictor.meta["frame"]))
+                                 actuator_ckpt=MODELS / "actuator_segmenter.pt",
+                                 frame=FrameConfig.from_dict(predictor.meta["frame"]), **choices)
     ctl = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench-ours")
     out = {}
     for n in range(1, 6):

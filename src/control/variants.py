@@ -25,21 +25,25 @@ KEYS = {
 }
 
 
+def learned_perception_choices(params: Path = ROOT / "params.yaml") -> dict:
+    """The learned chain's run-time choices, whose home is params.yaml `perception` and `side_perception`, as
+    `FramePerception` keywords."""
+    runtime = load_params("perception", params)
+    return {"module_score_thresh": float(runtime["module_score_thresh"]),
+            "module_fill_floor": float(runtime["module_fill_floor"]),
+            "side_score_floor": float(load_params("side_perception", params)["module_score_floor"])}
+
+
 def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame: FrameConfig | None = None,
                 side_frame: FrameConfig | None = None) -> FramePerception:
     """Variants that perceive alike share one perception (the segmenters load once)."""
     key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame)
     if key not in cache:
-        thresh = fill = floor = None
-        if kind == "learned":  # run-time choices whose home is params.yaml `perception`, `side_perception`
-            runtime = load_params("perception", ROOT / "params.yaml")
-            thresh, fill = float(runtime["module_score_thresh"]), float(runtime["module_fill_floor"])
-            floor = float(load_params("side_perception", ROOT / "params.yaml")["module_score_floor"])
+        choices = learned_perception_choices() if kind == "learned" else {}
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
-                                     actuator_ckpt=models / "actuator_segmenter.pt", patch=patch,
-                                     module_score_thresh=thresh, frame=frame, side_frame=side_frame,
-                                     side_module_ckpt=models / "module_segmenter_side.pt", side_score_floor=floor,
-                                     module_fill_floor=fill)
+                                     actuator_ckpt=models / "actuator_segmenter.pt", patch=patch, frame=frame,
+                                     side_frame=side_frame, side_module_ckpt=models / "module_segmenter_side.pt",
+                                     **choices)
     return cache[key]
 
 
