@@ -63,6 +63,10 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     steps = list(csv.DictReader((smoke_suite["experiments"] / "perturbation" / "steps.csv").open()))
     first = {r["condition"]: float(r["mse"]) for r in steps if r["step"] == "0" and r["posture"] == "twisted"}
     assert len(set(first.values())) == 4  # each condition shows the robot differently at the same voltages
+    floors = {s: by_n["2"]["condition_floor_nmse_mean"] for s, by_n in pert["results"].items()}
+    assert all(v is None for s, v in floors.items() if ":" not in s)  # nominal: the noise floor is the floor
+    # the target's own voltages under a condition: the lit-down, cluttered or transformed image is not the target
+    assert all(v > 10 * pert["results"][s]["2"]["noise_floor_nmse_mean"] for s, v in floors.items() if ":" in s)
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
     filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
     assert filled == {"with_reconstruction": 2, "without_reconstruction": 0,  # one channel per module, N = 2

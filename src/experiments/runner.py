@@ -3,7 +3,9 @@
 For each module count N: the robot goes to each target posture (hidden voltages, nominal scene) and
 the target image is captured, twice for the noise floor. Then for each condition (nominal, dimmer
 light, payload, ...), posture, trial and controller variant: vent, start from `initial_volts`, run
-`steps` control steps. One run = one (variant, condition, N, posture, trial). Its steps go to disk as
+`steps` control steps; under a condition other than nominal the target's own voltages are then captured
+once more, for the image metric's floor under that condition (`condition_floor_nmse`). One run = one
+(variant, condition, N, posture, trial). Its steps go to disk as
 they are produced, then its summary, then MLflow (a child of the experiment's run). A run that ends
 on a module-count mismatch or an unusable target is recorded as failed and the experiment goes on;
 anything else (Ctrl-C, a rig fault) stops the experiment with the rig vented.
@@ -240,7 +242,10 @@ class RunRecorder:
         self.rows.append(row)
         self.last_frame = f
 
-    def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0) -> dict:
+    def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0,
+                condition_mse: float | None = None) -> dict:
+        """`condition_mse`: the image MSE between the target and the target's own voltages under the run's
+        condition (a perturbed scene or load), the lowest the image metric can go there."""
         rows = self.rows
         last = rows[-1] if rows else {}
         compute = [r["compute_ms"] for r in rows[1:] if r["compute_ms"] != "" and not r["skipped"]]
@@ -255,6 +260,8 @@ class RunRecorder:
             "final_backbone_error_mm": last.get("backbone_error_mm"),
             "final_iou_mean": last.get("iou_mean"), "noise_floor_mse": _num(noise, 3),
             "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
+            "condition_floor_nmse": _num(condition_mse / self.first_mse
+                                         if condition_mse is not None and self.first_mse else None, 5),
             "nmse_curve": [r["nmse"] for r in rows], "final_volts": last.get("volts", ""),
             "target_volts": _fmt(self.target.volts), "probe_captures": probe_captures,
             "compute_ms_mean": _num(float(np.mean(compute)) if compute else None, 1), "wall_s": round(wall_s, 2),
@@ -271,7 +278,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
     t0 = time.perf_counter()
     rig.vent()
     rig.reseed(seed)
-    status, error, probes = "finished", "", 0
+    status, error, probes, condition_mse = "finished", "", 0, None
     try:
         key = (id(controller.perception), spec.n_modules, spec.posture)
         if seen is not None and key not in seen:
@@ -280,6 +287,10 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
         probes = episode.probe_captures
+        if spec.condition != NOMINAL and target.volts is not None:
+            # the light, the object in view or the load change the image at the target pose itself, and an
+            # image metric cannot go below that: measure it with the target's own voltages, after the run
+            condition_mse = M.image_mse(target.frame.image, rig.step(target.volts).image)
     except (ModuleCountError, TargetError, MissingViewError) as e:
         status, error = "failed", str(e)
         log.error("run %s failed: %s", spec.run_id, e)
@@ -291,7 +302,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         vent_quietly(rig)
     if recorder.last_frame is not None:
         outputs.write_overlay(spec.run_id, "final", target.frame, recorder.last_frame)
-    summary = recorder.summary(status, error, probes, time.perf_counter() - t0)
+    summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse)
     outputs.write_run_summary(spec.run_id, summary)
     return summary, recorder.rows
 
@@ -350,7 +361,8 @@ def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: 
         run.log_history([{"step": r["step"], **{k: r[k] for k in keys if isinstance(r[k], int | float)}}
                          for r in rows])
         finals = {k: summary[k] for k in ("final_nmse", "final_tip_error_mm", "final_backbone_error_mm",
-                                          "final_iou_mean", "noise_floor_nmse", "initial_mse")}
+                                          "final_iou_mean", "noise_floor_nmse", "condition_floor_nmse",
+                                          "initial_mse")}
         run.log_metrics({k: v for k, v in finals.items() if v is not None}, step=summary["steps_done"])
         run_dir = outputs.run_dir(summary["run"])
         for name in ("overlay_first.png", "overlay_final.png", "steps.csv", "summary.json"):

@@ -110,18 +110,23 @@ def figure_link(path: Path | None, md_dir: Path, alt: str) -> str:
 
 
 # --- the document --------------------------------------------------------------------------------
-def per_n_table(exp: dict, series: list[str]) -> list[str]:
+def per_n_table(exp: dict, series: list[str], condition_floor: bool = False) -> list[str]:
+    """`condition_floor`: a column with the image metric's floor under each condition (the target's own voltages
+    under that scene or load)."""
     ns = sorted({int(n) for s in series for n in exp["metrics"]["results"].get(s, {})})
-    lines = ["| series | N | runs | final NMSE (mean ± std) | steps to 90 % | noise floor (NMSE) | tip error mm | "
-             "backbone error mm | silhouette IoU |", "|---|---|---|---|---|---|---|---|---|"]
+    extra = " condition floor (NMSE) |" if condition_floor else ""
+    lines = ["| series | N | runs | final NMSE (mean ± std) | steps to 90 % | noise floor (NMSE) |" + extra +
+             " tip error mm | backbone error mm | silhouette IoU |", "|---|---|---|---|---|---|---|---|---|"
+             + ("---|" if condition_floor else "")]
     for s in series:
         for n in ns:
             r = result(exp, s, n)
             if r is None:
                 continue
             to90 = "–" if r["steps_to_90pct"] is None else r["steps_to_90pct"]
+            floor = f" {fmt(r.get('condition_floor_nmse_mean'), 3)} |" if condition_floor else ""
             lines.append(f"| {s} | {n} | {r['runs']} | {pm(r)} | {to90} | "
-                         f"{fmt(r['noise_floor_nmse_mean'], 3)} | {pm(r, 'final_tip_error_mm', 1)} | "
+                         f"{fmt(r['noise_floor_nmse_mean'], 3)} |{floor} {pm(r, 'final_tip_error_mm', 1)} | "
                          f"{fmt(r['final_backbone_error_mm_mean'], 1)} | {fmt(r['final_iou_mean'], 3)} |")
     return lines
 
@@ -472,11 +477,14 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         grid = overlay_figure(figures / "perturbation_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in conds])
         series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
-        lines.extend([figure_link(fig, md_dir, "perturbation curves"), "", *per_n_table(exp, series), "",
+        lines.extend([figure_link(fig, md_dir, "perturbation curves"), "",
+                      *per_n_table(exp, series, condition_floor=True), "",
                       "Targets are captured in the nominal scene. Under `affine` the controller sees the transformed "
                       "feedback image while the target is not transformed, so image MSE and IoU cannot reach the "
                       "nominal level even at the target shape; the tip and backbone errors (world mm) are the "
-                      "measure of the shape there.", "", figure_link(grid, md_dir, "perturbation overlays")])
+                      "measure of the shape there. The condition floor is the normalized MSE of the target's own "
+                      "voltages under the condition: what the light, the object or the transform alone add.", "",
+                      figure_link(grid, md_dir, "perturbation overlays")])
 
     def payload(exp: dict) -> None:
         curves = curves_for(exp, lambda s, n: ("payload 0.5 kg" if s.endswith(":payload") else "no payload") + (
@@ -486,7 +494,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         grid = overlay_figure(figures / "payload_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
         lines.extend([figure_link(fig, md_dir, "payload curves"), "",
-                      *per_n_table(exp, [OURS, f"{OURS}:payload", PAPER, f"{PAPER}:payload"]), "",
+                      *per_n_table(exp, [OURS, f"{OURS}:payload", PAPER, f"{PAPER}:payload"], condition_floor=True), "",
                       figure_link(grid, md_dir, "payload overlays")])
 
     def mask_loss(exp: dict) -> None:
