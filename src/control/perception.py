@@ -58,10 +58,9 @@ class FramePerception:
             if side_module_ckpt is None or not Path(side_module_ckpt).is_file():
                 raise FileNotFoundError(f"{side_module_ckpt}: side module segmenter checkpoint not found (run "
                                         "`dvc repro`)")
-            # every call keeps only the front's count, best first, so a lower floor changes nothing while enough
-            # proposals pass the module threshold, and fills in a far module the side segmenter scores low
-            self.side = ModuleDetector(side_module_ckpt, self.learned.device,
-                                       module_score_thresh if side_score_floor is None else side_score_floor)
+            # every call passes the front's count, so the floor fills in a far module the side segmenter scores low
+            self.side = ModuleDetector(side_module_ckpt, self.learned.device, module_score_thresh,
+                                       fill_floor=side_score_floor)
 
     def observe(self, frame: Frame, n_modules: int | None = None) -> Observation:
         """`n_modules`: the robot's module count when known. The learned chain then keeps at most that many
