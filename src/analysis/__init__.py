@@ -1,0 +1,1 @@
+"""Measurements that explain the results; not DVC stages (python -m src.analysis.<name>)."""

@@ -1,0 +1,122 @@
+"""How much a single module's canonical masks change per voltage step, in ground truth and as perceived.
+
+    python -m src.analysis.mask_resolution                     # sim, oracle + learned masks, 0.5 V steps
+    python -m src.analysis.mask_resolution --out reports/analysis/mask_resolution.json
+
+One module on the sim rig is swept along three voltage lines: `common` (left and right together: it
+bends toward the camera), `left` (left alone: a bend in the image plane) and `center` (center alone: it
+bends away from the camera). At every step the masks `ours` sees (canonical frame, the experiments'
+16-frame capture) are compared with the previous step's, in pixels that differ: from the sim's labels
+(`oracle`, what the view can show at all) and from the learned segmenters (`learned`, when the models
+exist). `learned_repeat` is the learned masks' change between two captures of the same voltages that
+differ only in sensor noise. A controller that reads masks cannot tell apart two voltages whose masks
+differ by less than what perception changes on its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from src.config import ROOT, load_params, load_rig_config
+
+LINES: dict[str, Callable[[float], tuple[float, float, float]]] = {
+    "common": lambda a: (a, 0.0, a),
+    "left": lambda a: (a, 0.0, 0.0),
+    "center": lambda a: (0.0, a, 0.0),
+}
+
+
+def mask_change(a: np.ndarray, b: np.ndarray) -> int:
+    """Pixels (over the three muscle masks) set in one mask set and not the other."""
+    return int(np.count_nonzero(a.astype(bool) != b.astype(bool)))
+
+
+def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: int = 0) -> dict:
+    """Masks along every line; returns per-line voltages and the mask change at each step."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from src.perception.frames import FrameConfig
+    from src.perception.pipeline import LearnedPerception, OraclePerception
+    from src.rig.sim import SimRig
+
+    rig_cfg = {**load_rig_config("sim"), "frames_per_capture": frames}
+    frame_params = load_params("mask_dataset_ours", ROOT / "params.yaml")["frame"]
+    learned = None
+    if models is not None:
+        thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+        learned = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt",
+                                    module_score_thresh=thresh)
+        patch = learned.patch
+    else:
+        from src.perception.extractor import PatchConfig
+        patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))
+    oracle = OraclePerception(patch)
+    levels = np.round(np.arange(0.0, v_max + 1e-9, step_v), 6)
+    result: dict = {"step_v": step_v, "frames_per_capture": frames, "lines": {}}
+    with SimRig(rig_cfg, 1) as rig:
+        def masks(volts: tuple, noise_seed: int) -> dict[str, np.ndarray]:
+            rig.reseed(noise_seed)
+            frame = rig.step([list(volts)])
+            cfg = FrameConfig.from_dict({**frame_params, "image_height": int(frame.image.shape[0])})
+            out = {"oracle": oracle.observe(frame.image, frame.labels, cfg).masks[0]}
+            if learned is not None:
+                obs = learned.observe(frame.image, cfg)
+                out["learned"] = obs.masks[0] if obs.n_modules == 1 else None
+            return out
+
+        for name, line in LINES.items():
+            seen = [masks(line(float(a)), seed) for a in levels]
+            row: dict = {"volts": [list(line(float(a))) for a in levels]}
+            for kind in seen[0]:
+                pairs = zip(seen[:-1], seen[1:], strict=True)
+                row[kind] = [None if p[kind] is None or q[kind] is None else mask_change(p[kind], q[kind])
+                             for p, q in pairs]
+            if learned is not None:  # the same voltages again, another noise draw
+                again = [masks(line(float(a)), seed + 1)["learned"] for a in levels]
+                row["learned_repeat"] = [None if p["learned"] is None or q is None else mask_change(p["learned"], q)
+                                         for p, q in zip(seen, again, strict=True)]
+            result["lines"][name] = row
+    return result
+
+
+def table(result: dict) -> str:
+    """Markdown: one row per line and kind, one column per step."""
+    step = result["step_v"]
+    levels = next(iter(result["lines"].values()))["volts"]
+    head = ["line", "masks"] + [f"{max(a):g}→{max(b):g} V" for a, b in zip(levels[:-1], levels[1:], strict=True)]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, row in result["lines"].items():
+        for kind in ("oracle", "learned", "learned_repeat"):
+            if kind in row:
+                cells = ["–" if c is None else str(c) for c in row[kind]]
+                rows.append(f"| {name} | {kind} | " + " | ".join(cells[:len(head) - 2]) + " |")
+    return f"Mask change (pixels) per {step:g} V step, frames per capture {result['frames_per_capture']}:\n\n" \
+        + "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--step-v", type=float, default=0.5)
+    ap.add_argument("--frames", type=int, default=16, help="frames averaged per capture (the experiments' 16)")
+    ap.add_argument("--models", default=str(ROOT / "models"), help="segmenters; 'none' for ground truth only")
+    ap.add_argument("--out", default=None, help="also write the figures to this JSON file")
+    args = ap.parse_args(argv)
+    models = None if args.models == "none" else Path(args.models)
+    if models is not None and not (models / "module_segmenter.pt").exists():
+        print(f"{models / 'module_segmenter.pt'} not found (run `dvc repro`): ground-truth masks only")
+        models = None
+    v_max = float(load_rig_config("sim")["v_max"])
+    result = sweep(args.step_v, v_max, args.frames, models)
+    print(table(result))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
