@@ -1,7 +1,8 @@
 """How much a single module's canonical masks change per voltage step, in ground truth and as perceived.
 
     python -m src.analysis.mask_resolution                     # sim, oracle + learned masks, 0.5 V steps
-    python -m src.analysis.mask_resolution --out reports/analysis/mask_resolution.json
+    python -m src.analysis.mask_resolution --out reports/analysis/mask_resolution.json \
+        --figure reports/analysis/mask_resolution.png
 
 One module on the sim rig is swept along three voltage lines: `common` (left and right together: it
 bends toward the camera), `left` (left alone: a bend in the image plane) and `center` (center alone: it
@@ -37,8 +38,10 @@ def mask_change(a: np.ndarray, b: np.ndarray) -> int:
     return int(np.count_nonzero(a.astype(bool) != b.astype(bool)))
 
 
-def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: int = 0) -> dict:
-    """Masks along every line; returns per-line voltages and the mask change at each step."""
+def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: int = 0,
+          figure: Path | None = None) -> dict:
+    """Masks along every line; returns per-line voltages and the mask change at each step. `figure`: a PNG of
+    each line's first steps, one row per voltage: the patch, ground-truth masks, learned masks (if any)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from src.perception.frames import FrameConfig
     from src.perception.pipeline import LearnedPerception, OraclePerception
@@ -58,12 +61,14 @@ def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: i
     oracle = OraclePerception(patch)
     levels = np.round(np.arange(0.0, v_max + 1e-9, step_v), 6)
     result: dict = {"step_v": step_v, "frames_per_capture": frames, "lines": {}}
+    rows: list[np.ndarray] = []
     with SimRig(rig_cfg, 1) as rig:
         def masks(volts: tuple, noise_seed: int) -> dict[str, np.ndarray]:
             rig.reseed(noise_seed)
             frame = rig.step([list(volts)])
             cfg = FrameConfig.from_dict({**frame_params, "image_height": int(frame.image.shape[0])})
-            out = {"oracle": oracle.observe(frame.image, frame.labels, cfg).masks[0]}
+            seen = oracle.observe(frame.image, frame.labels, cfg)
+            out = {"patch": seen.patches[0], "oracle": seen.masks[0]}
             if learned is not None:
                 obs = learned.observe(frame.image, cfg)
                 out["learned"] = obs.masks[0] if obs.n_modules == 1 else None
@@ -72,7 +77,9 @@ def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: i
         for name, line in LINES.items():
             seen = [masks(line(float(a)), seed) for a in levels]
             row: dict = {"volts": [list(line(float(a))) for a in levels]}
-            for kind in seen[0]:
+            for kind in ("oracle", "learned"):
+                if kind not in seen[0]:
+                    continue
                 pairs = zip(seen[:-1], seen[1:], strict=True)
                 row[kind] = [None if p[kind] is None or q[kind] is None else mask_change(p[kind], q[kind])
                              for p, q in pairs]
@@ -81,7 +88,22 @@ def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: i
                 row["learned_repeat"] = [None if p["learned"] is None or q is None else mask_change(p["learned"], q)
                                          for p, q in zip(seen, again, strict=True)]
             result["lines"][name] = row
+            rows.extend(_figure_row(s) for s in seen[len(seen) // 2:len(seen) // 2 + 2])
+    if figure is not None:
+        import cv2
+
+        Path(figure).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(figure), cv2.resize(np.concatenate(rows, 0)[..., ::-1], None, fx=2, fy=2,
+                                            interpolation=cv2.INTER_NEAREST))
     return result
+
+
+def _figure_row(seen: dict) -> np.ndarray:
+    """Patch | ground-truth masks | learned masks, masks as red / green / blue = left / center / right."""
+    def color(masks: np.ndarray | None) -> np.ndarray:
+        return np.zeros_like(seen["patch"]) if masks is None else (np.moveaxis(masks, 0, -1) * 255).astype(np.uint8)
+    cells = [seen["patch"], color(seen["oracle"])] + ([color(seen["learned"])] if "learned" in seen else [])
+    return np.concatenate(cells, 1)
 
 
 def table(result: dict) -> str:
@@ -105,13 +127,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=16, help="frames averaged per capture (the experiments' 16)")
     ap.add_argument("--models", default=str(ROOT / "models"), help="segmenters; 'none' for ground truth only")
     ap.add_argument("--out", default=None, help="also write the figures to this JSON file")
+    ap.add_argument("--figure", default=None, help="and the mid-line patches and masks to this PNG")
     args = ap.parse_args(argv)
     models = None if args.models == "none" else Path(args.models)
     if models is not None and not (models / "module_segmenter.pt").exists():
         print(f"{models / 'module_segmenter.pt'} not found (run `dvc repro`): ground-truth masks only")
         models = None
     v_max = float(load_rig_config("sim")["v_max"])
-    result = sweep(args.step_v, v_max, args.frames, models)
+    result = sweep(args.step_v, v_max, args.frames, models, figure=args.figure and Path(args.figure))
     print(table(result))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
