@@ -16,7 +16,7 @@ def test_mask_change_counts_differing_pixels():
 
 
 def test_ground_truth_masks_show_an_in_plane_bend_more_than_a_bend_in_depth(tmp_path):
-    result = sweep(step_v=2.5, v_max=5.0, frames=16, models=None, figure=tmp_path / "masks.png")
+    result = sweep(step_v=2.5, frames=16, models=None, figure=tmp_path / "masks.png")
     lines = result["lines"]
     assert set(lines) == {"common", "left", "center"}
     for row in lines.values():

@@ -38,10 +38,9 @@ def mask_change(a: np.ndarray, b: np.ndarray) -> int:
     return int(np.count_nonzero(a.astype(bool) != b.astype(bool)))
 
 
-def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: int = 0,
-          figure: Path | None = None) -> dict:
-    """Masks along every line; returns per-line voltages and the mask change at each step. `figure`: a PNG of
-    each line's first steps, one row per voltage: the patch, ground-truth masks, learned masks (if any)."""
+def sweep(step_v: float, frames: int, models: Path | None, seed: int = 0, figure: Path | None = None) -> dict:
+    """Masks along every line, 0 V to the rig's V_max; returns per-line voltages and the mask change at each step.
+    `figure`: a PNG of each line's middle two voltages, one row each: the patch, ground-truth and learned masks."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from src.perception.frames import FrameConfig
     from src.perception.pipeline import LearnedPerception, OraclePerception
@@ -59,7 +58,7 @@ def sweep(step_v: float, v_max: float, frames: int, models: Path | None, seed: i
         from src.perception.extractor import PatchConfig
         patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))
     oracle = OraclePerception(patch)
-    levels = np.round(np.arange(0.0, v_max + 1e-9, step_v), 6)
+    levels = np.round(np.arange(0.0, float(rig_cfg["v_max"]) + 1e-9, step_v), 6)
     result: dict = {"step_v": step_v, "frames_per_capture": frames, "lines": {}}
     rows: list[np.ndarray] = []
     with SimRig(rig_cfg, 1) as rig:
@@ -133,8 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     if models is not None and not (models / "module_segmenter.pt").exists():
         print(f"{models / 'module_segmenter.pt'} not found (run `dvc repro`): ground-truth masks only")
         models = None
-    v_max = float(load_rig_config("sim")["v_max"])
-    result = sweep(args.step_v, v_max, args.frames, models, figure=args.figure and Path(args.figure))
+    result = sweep(args.step_v, args.frames, models, figure=args.figure and Path(args.figure))
     print(table(result))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
