@@ -10,13 +10,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import serial
 
 from src.config import load_rig_config
 from src.rig import Frame, RigError, make_rig
 from src.rig import protocol as P
 from src.rig.camera import CameraError, OpenCVCamera
 from src.rig.emulated import EmulatedDevice
-from src.rig.hardware import Calibration, HardwareRig, LinkError, channel_map
+from src.rig.hardware import Calibration, HardwareRig, LinkError, SerialLink, channel_map
 
 FAST = ["serial.boot_wait_s=0"]  # the emulated board does not reset when the port opens
 LSB = 5.0 / 1024  # one DAC step at vref 5 V
@@ -76,15 +77,22 @@ def test_open_identifies_firmware_sets_watchdog_and_vents(device):
 
 
 def test_open_waits_for_the_boot_line_of_a_board_that_resets(device):
-    # A real Mega resets when the port opens and prints its boot line about 1.5 s later.
-    timer = threading.Timer(0.15, device.reboot)
+    # A real Mega resets when the port opens and prints its boot line about 1.5 s later. The reset
+    # starts from the opener, so a slow machine cannot put the boot line before the port is open
+    # (pyserial flushes input on open, and the link would then wait out boot_wait_s).
+    def open_and_reset(**kwargs):
+        ser = serial.Serial(**kwargs)
+        threading.Timer(0.15, device.reboot).start()
+        return ser
+
+    link = SerialLink(device.port, boot_wait_s=10.0, opener=open_and_reset)
     t0 = time.monotonic()
-    timer.start()
-    with HardwareRig(hw_cfg("serial.boot_wait_s=2.0"), 1, camera=StubCamera(), port=device.port) as rig:
+    try:
+        assert link.open()["name"] == "SRDAC"
         elapsed = time.monotonic() - t0
-        assert rig.link.identity["name"] == "SRDAC"
-    timer.join()
-    assert 0.15 <= elapsed < 1.5  # ended by the boot line, not by boot_wait_s
+    finally:
+        link.close()
+    assert 0.15 <= elapsed < 5.0  # ended by the boot line, not by boot_wait_s
 
 
 def test_wrong_firmware_version_is_refused(device, monkeypatch):
