@@ -27,3 +27,20 @@ def test_ground_truth_masks_show_an_in_plane_bend_more_than_a_bend_in_depth(tmp_
     figure = cv2.imread(str(tmp_path / "masks.png"))
     side = 2 * 96  # the patch size, drawn at twice its pixels
     assert figure.shape == (3 * 2 * side, 2 * side, 3)  # two voltages per line; patch | ground truth
+
+
+def test_fixed_point_runs_start_at_the_target_and_record_the_walk_away(tmp_path):
+    from src.analysis.fixed_point import drift
+    from src.analysis.fixed_point import table as drift_table
+    from tests.test_experiments_support import write_constant_controller, write_reconstructor
+
+    write_constant_controller(tmp_path / "controller_paper.pt", 4.0, gain=0.5)  # believes every target is 4 V
+    write_reconstructor(tmp_path / "reconstructor.pt")
+    result = drift(["paper"], [1], ["backward"], steps=1, models_dir=tmp_path, perception="oracle")
+    run = result["runs"]["paper_n1_backward"]
+    assert run["target_volts"] == [[0.0, 4.0, 0.0]]
+    first, after = run["steps"]
+    assert first["module_volt_error"] == [0.0] and first["tip_plane_mm"] < 1.0  # step 0: at the target itself
+    np.testing.assert_allclose(after["volts"], [[2.0, 4.0, 2.0]])  # K = 0.5 toward 4 V
+    assert after["module_volt_error"] == [round(4 / 3, 3)]
+    assert "| paper_n1_backward | 1.333 | 1.333 |" in drift_table(result)

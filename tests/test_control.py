@@ -244,3 +244,29 @@ def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_pa
     obs = perception.observe(current, 2)
     np.testing.assert_array_equal(target, rebase_target(ctl.target_masks, ctl.target.matrices, obs.matrices,
                                                         ctl.frame.base_y))
+
+
+def test_subtract_null_step_removes_a_context_bias_and_keeps_the_target_a_fixed_point(tmp_path, frames):
+    target, rest = frames
+    write_constant_controller(tmp_path / "c.pt", 0.0, gain=1.0)
+    variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
+               "null_step_weight": 1.0}
+    ctl = build_controller("ours", variant, models_dir=tmp_path, v_max=5.0)
+    calls = []
+
+    def biased(current, target, volts):  # reads the mask difference, plus a bias from the context
+        calls.append(len(current))
+        diff = (target.sum(axis=(1, 2, 3)) - current.sum(axis=(1, 2, 3)))[:, None] / 1000.0
+        return volts + 0.7 + diff * np.array([1.0, -1.0, 0.0])
+
+    ctl.predictor.estimate = biased
+    ctl.set_target(target, 1)
+    volts = np.full((1, 3), 2.0)
+    at_target = ctl.step(target, volts)
+    np.testing.assert_allclose(at_target.v_hat, volts)  # without the subtraction: 2.7 V everywhere
+    assert calls == [2]  # the step and the null step share one batch
+    away = ctl.step(rest, volts)
+    obs, goal = ctl.perception.observe(rest, 1), ctl.target_masks
+    expected = (goal.sum() - obs.masks.sum()) / 1000.0
+    np.testing.assert_allclose(away.v_hat, volts + [[expected, -expected, 0.0]], atol=1e-9)
+    assert abs(expected) > 0.05

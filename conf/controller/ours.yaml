@@ -9,3 +9,5 @@ checkpoint: controller_ours.pt
 reconstructor: reconstructor_ours.pt   # trained on the canonical-frame masks (the paper's is for box patches)
 target_in_current_base: true   # each step, turn module n's target patch onto the current base line, so module n
                                # makes up for the orientation error above it (docs/experiments.md, `ours`)
+null_step_weight: 0.5          # subtract half the network's step toward the current masks themselves: half the
+                               # chain context's bias removed (1 = all: unstable in depth; docs/decisions.md)

@@ -6,3 +6,4 @@ perception: learned        # learned: the two segmenters; oracle: the sim's grou
 reconstruct: true          # fill a module's single missing channel with the reconstructor below
 reconstructor: reconstructor.pt   # under models_dir; trained on masks in the predictor's frame
 gain: null                 # K in v <- clip(v + K (v_hat - v), 0, V_max); null: the checkpoint's (0.5)
+null_step_weight: 0.0      # w in v_hat - w (v_hat at target = current masks - v): 0 = the network's v_hat as is

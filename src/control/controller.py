@@ -95,7 +95,7 @@ class WholeBodyController(VisualController):
 
     def __init__(self, perception: FramePerception, predictor: Controller, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
-                 target_in_current_base: bool = False, name: str = "") -> None:
+                 target_in_current_base: bool = False, null_step_weight: float = 0.0, name: str = "") -> None:
         v_max = predictor.v_max if v_max is None else float(v_max)
         if abs(v_max - predictor.v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
@@ -121,6 +121,9 @@ class WholeBodyController(VisualController):
             raise ValueError(f"controller {name!r}: target_in_current_base needs canonical frames (box patches keep "
                              "the image's orientation already)")
         self.target_in_current_base = bool(target_in_current_base)
+        self.null_step_weight = float(null_step_weight)
+        if not 0.0 <= self.null_step_weight <= 1.0:
+            raise ValueError(f"controller {name!r}: null_step_weight = {null_step_weight} is outside [0, 1]")
         self.two_views = "side_frame" in predictor.meta  # the side view's module silhouettes: a 4th channel
         if self.two_views and not perception.uses_side:
             raise ValueError(f"controller {name!r} was trained with a side view: its perception needs the side "
@@ -166,12 +169,30 @@ class WholeBodyController(VisualController):
         if self.target_in_current_base:
             target = target.copy()
             target[:, :3] = rebase_target(target[:, :3], self.target.matrices, obs.matrices, self.frame.base_y)
-        v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
+        if self.null_step_weight > 0.0:
+            v_hat = self._step_minus_null_step(masks, target, volts)
+        else:
+            v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
         new = control_update(volts, v_hat, self.gain, self.v_max)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
         return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled, timing_ms=timing)
+
+    def _step_minus_null_step(self, masks: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
+        """v̂ = v + step toward the target − w · step toward the current masks themselves (one batch of 2N).
+
+        A consistent reading asks for no step toward the image it already sees. In a chain it does: a
+        module on a base tilted in depth looks like no single-module posture, and the network's reading
+        of it is biased (issue 7, `src.analysis.fixed_point`: started at the target's voltages, module 2
+        of `backward` walks 2–3 V away). The bias is in both readings alike, so their difference removes
+        it (w = 1), and the target is a fixed point whatever the context. What the bias also did is hold
+        directions the masks hardly show (depth) near the network's prior; w < 1 keeps part of that pull.
+        """
+        n = len(masks)
+        both = self.predictor.estimate(np.concatenate([masks, masks]), np.concatenate([target, masks]),
+                                       np.concatenate([volts, volts]))
+        return both[:n] - self.null_step_weight * (both[n:] - volts)
 
 
 def rebase_target(target: np.ndarray, target_mats: np.ndarray, current_mats: np.ndarray, base_y: float) -> np.ndarray:
