@@ -105,19 +105,31 @@ def _figure_row(seen: dict) -> np.ndarray:
     return np.concatenate(cells, 1)
 
 
+def _cells(values: list) -> str:
+    return " | ".join("–" if c is None else str(c) for c in values)
+
+
 def table(result: dict) -> str:
-    """Markdown: one row per line and kind, one column per step."""
+    """Markdown: the change per step (one row per line and kind, one column per step), then the learned masks'
+    change under new sensor noise alone (one column per voltage)."""
     step = result["step_v"]
     levels = next(iter(result["lines"].values()))["volts"]
     head = ["line", "masks"] + [f"{max(a):g}→{max(b):g} V" for a, b in zip(levels[:-1], levels[1:], strict=True)]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    repeat_head = ["line"] + [f"{max(v):g} V" for v in levels]
+    repeats = ["| " + " | ".join(repeat_head) + " |", "|" + "---|" * len(repeat_head)]
     for name, row in result["lines"].items():
-        for kind in ("oracle", "learned", "learned_repeat"):
+        for kind in ("oracle", "learned"):
             if kind in row:
-                cells = ["–" if c is None else str(c) for c in row[kind]]
-                rows.append(f"| {name} | {kind} | " + " | ".join(cells[:len(head) - 2]) + " |")
-    return f"Mask change (pixels) per {step:g} V step, frames per capture {result['frames_per_capture']}:\n\n" \
+                rows.append(f"| {name} | {kind} | {_cells(row[kind])} |")
+        if "learned_repeat" in row:
+            repeats.append(f"| {name} | {_cells(row['learned_repeat'])} |")
+    out = f"Mask change (pixels) per {step:g} V step, frames per capture {result['frames_per_capture']}:\n\n" \
         + "\n".join(rows)
+    if len(repeats) > 2:
+        out += "\n\nLearned masks, the same voltages captured again under new sensor noise (pixels):\n\n" \
+            + "\n".join(repeats)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
