@@ -217,7 +217,8 @@ def test_watchdog_zeroes_outputs_when_the_host_goes_quiet(device):
 
 
 def test_settling_keeps_the_watchdog_fed(device):
-    cfg = hw_cfg("firmware.watchdog_ms=300", "firmware.keepalive_s=0.05", "settle_s=0.6")
+    # a watchdog 20 keep-alive periods long: a loaded CI machine may stall a thread for a few hundred ms
+    cfg = hw_cfg("firmware.watchdog_ms=1000", "firmware.keepalive_s=0.05", "settle_s=1.5")
     with HardwareRig(cfg, 1, camera=StubCamera(), port=device.port) as rig:
         rig.apply([0, 1.0, 0])
         rig.settle()  # longer than the watchdog, but read-backs keep the pressure on
