@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from src.data.atomic import read_png, write_text
 from src.experiments import metrics as M
@@ -276,6 +277,22 @@ def gain_of(exp: dict | None, variant: str) -> float | None:
     return None if exp is None else exp["metrics"].get("gains", {}).get(variant)
 
 
+def variant_setting(exp: dict | None, variant: str, key: str) -> object | None:
+    """A variant's configured value (the experiment's config.yaml, `exp.variants`), None when unknown."""
+    path = None if exp is None else exp["dir"] / "config.yaml"
+    if path is None or not path.is_file():
+        return None
+    return ((yaml.safe_load(path.read_text()) or {}).get("exp", {}).get("variants", {}).get(variant) or {}).get(key)
+
+
+def null_step_text(exp: dict | None) -> str:
+    weight = variant_setting(exp, OURS, "null_step_weight")
+    if not weight:
+        return ""
+    return (f"Each step subtracts {fmt(float(weight), 2)} × the network's step toward the current masks themselves "
+            "(the null step), which carries the bias a module's chain context puts into both readings. ")
+
+
 def ours_rows(exps: dict[str, dict | None]) -> list[str]:
     """Issue 7's targets for `ours`, each beside `paper` on the same runs' conditions."""
     st, rep, pert, pay, ml = (exps.get(k) for k in ("structural", "repeatability", "perturbation", "payload",
@@ -413,7 +430,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
               f"training pairs predicting Δv, K = {fmt(gain_of(exps.get('structural'), OURS), 2)}, trained on the "
               "level single-module grid as captured; at run "
               "time each target patch is turned onto the current module's base line, so a module makes up for "
-              "the orientation error of the modules above it. "
+              "the orientation error of the modules above it. " + null_step_text(exps.get("structural")) +
               "`ours_2view` adds the side camera's module silhouettes and also trains on the grid on depth-tilted "
               "bases and among passive (0 V) neighbours. Same rig, targets, perception and step budget as `paper`.",
               "",
