@@ -62,9 +62,9 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
                 for name, controller in controllers.items():
                     records: list[dict] = []
 
-                    def on_step(record, volts=volts, target=target, records=records) -> None:
+                    def on_step(record, target_volts=volts, target=target, records=records) -> None:
                         plane, depth = M.tip_error_split_mm(target.frame.backbone_mm, record.frame.backbone_mm)
-                        err = np.abs(np.asarray(record.volts) - volts).mean(axis=1)
+                        err = np.abs(np.asarray(record.volts) - target_volts).mean(axis=1)
                         records.append({"step": record.step, "module_volt_error": [round(float(e), 3) for e in err],
                                         "tip_plane_mm": round(plane, 1), "tip_depth_mm": round(depth, 1),
                                         "volts": np.round(record.volts, 3).tolist()})
