@@ -246,7 +246,7 @@ def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_pa
                                                         ctl.frame.base_y))
 
 
-def test_subtract_null_step_removes_a_context_bias_and_keeps_the_target_a_fixed_point(tmp_path, frames):
+def test_null_step_weight_removes_a_context_bias_and_keeps_the_target_a_fixed_point(tmp_path, frames):
     target, rest = frames
     write_constant_controller(tmp_path / "c.pt", 0.0, gain=1.0)
     variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
@@ -270,3 +270,5 @@ def test_subtract_null_step_removes_a_context_bias_and_keeps_the_target_a_fixed_
     expected = (goal.sum() - obs.masks.sum()) / 1000.0
     np.testing.assert_allclose(away.v_hat, volts + [[expected, -expected, 0.0]], atol=1e-9)
     assert abs(expected) > 0.05
+    ctl.null_step_weight = 0.5  # half the bias stays
+    np.testing.assert_allclose(ctl.step(target, volts).v_hat, volts + 0.35)
