@@ -34,6 +34,7 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
     from src.control.variants import build_controller
     from src.experiments import metrics as M
     from src.experiments.config import compose_config
+    from src.experiments.runner import with_side_view
     from src.experiments.targets import capture_target, posture_volts
     from src.rig import make_rig
 
@@ -49,9 +50,9 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
     controllers = {v: build_controller(v, exp_variants[v], models_dir=models, v_max=v_max, perception=perception,
                                        cache=cache)
                    for v in variants}
-    rig_cfg = {**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}
     if any(getattr(c.perception, "uses_side", False) for c in controllers.values()):
-        rig_cfg["camera"] = {**rig_cfg["camera"], "side_view": True}
+        cfg = with_side_view(cfg)
+    rig_cfg = {**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}
     runs: dict[str, dict] = {}
     for n in module_counts:
         with make_rig(rig_cfg, n) as rig:
