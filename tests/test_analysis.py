@@ -44,3 +44,25 @@ def test_fixed_point_runs_start_at_the_target_and_record_the_walk_away(tmp_path)
     np.testing.assert_allclose(after["volts"], [[2.0, 4.0, 2.0]])  # K = 0.5 toward 4 V
     assert after["module_volt_error"] == [round(4 / 3, 3)]
     assert "| paper_n1_backward | 1.333 | 1.333 |" in drift_table(result)
+
+
+def test_reachability_finds_voltages_that_make_a_known_shape_and_does_no_worse_than_open_loop():
+    from src.analysis.reachability import _shape, best_voltages, reachability
+    from src.analysis.reachability import table as reach_table
+    from src.experiments.config import compose_config
+    from src.rig.sim import SimRig
+
+    rig = SimRig(compose_config(["rig=sim"])["rig"], 1)
+    try:
+        target = _shape(rig, np.array([[2.0, 0.0, 3.5]]))
+        found = best_voltages(rig, target, [np.zeros((1, 3))])
+    finally:
+        rig.close()
+    assert found["backbone_mm"] < 0.5 and found["tip_mm"] < 1.0
+    assert np.allclose(found["volts"], [[2.0, 0.0, 3.5]], atol=0.15)
+
+    result = reachability("payload", "payload", [2], ["forward"], max_evals=60)
+    run = result["n2_forward"]
+    assert run["open_loop"]["tip_mm"] > 2.0  # the mass bends the robot away from the target
+    assert run["best"]["tip_mm"] < 0.5 * run["open_loop"]["tip_mm"]
+    assert "| n2_forward |" in reach_table(result)
