@@ -66,3 +66,27 @@ def test_reachability_finds_voltages_that_make_a_known_shape_and_does_no_worse_t
     assert run["open_loop"]["tip_mm"] > 2.0  # the mass bends the robot away from the target
     assert run["best"]["tip_mm"] < 0.5 * run["open_loop"]["tip_mm"]
     assert "| n2_forward |" in reach_table(result)
+
+
+def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_shape_terms():
+    import pytest
+
+    from src.analysis.condition_shape import condition_rows
+    from src.analysis.condition_shape import table as shape_table
+
+    def result(nmse, tip, backbone, floor=None):
+        return {"final_nmse_mean": nmse, "final_tip_error_mm_mean": tip, "final_backbone_error_mm_mean": backbone,
+                "condition_floor_nmse_mean": floor, "runs": 4}
+
+    metrics = {"experiment": "perturbation", "conditions": ["nominal", "lighting", "obstacle"],
+               "results": {"ours": {"5": result(0.2, 50.0, 16.0)},
+                           "ours:lighting": {"5": result(0.5, 52.0, 18.0, floor=0.3), "3": result(0.1, 5.0, 2.0)}}}
+    rows = condition_rows(metrics, "ours")
+    assert len(rows) == 1  # no nominal runs at N = 3, no obstacle runs at all
+    row = rows[0]
+    assert (row["condition"], row["n_modules"], row["nmse_ratio"], row["tip_ratio"]) == ("lighting", 5, 2.5, 1.04)
+    assert row["condition_floor_nmse"] == 0.3 and row["backbone_ratio"] == 1.12
+    assert "| ours | lighting | 5 | 4 (nominal 4) | 0.50 (2.50×) | 0.30 | 52.0 (1.04×) | 18.0 (1.12×) |" in \
+        shape_table(rows)
+    with pytest.raises(KeyError, match="no series 'paper'"):
+        condition_rows(metrics, "paper")
