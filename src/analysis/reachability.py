@@ -25,8 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_STARTS = ("target", "mid")
-
 
 def _shape(rig, volts: np.ndarray) -> np.ndarray:
     rig.apply(np.clip(volts, 0.0, rig.v_max).reshape(rig.n_modules, 3))
@@ -82,8 +80,7 @@ def reachability(exp: str = "payload", condition: str = "payload", module_counts
                 volts = posture_volts(cfg["postures"], posture, n, v_max)
                 target = _shape(nominal, volts)
                 open_backbone, open_tip = shape_errors_mm(target, _shape(loaded, volts))
-                starts = {"target": volts, "mid": np.full_like(volts, v_max / 2)}
-                best = best_voltages(loaded, target, [starts[s] for s in DEFAULT_STARTS], max_evals)
+                best = best_voltages(loaded, target, [volts, np.full_like(volts, v_max / 2)], max_evals)
                 result[f"n{n}_{posture}"] = {
                     "n_modules": n, "posture": posture, "condition": condition,
                     "target_volts": volts.tolist(),
