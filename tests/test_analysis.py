@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from src.analysis.mask_resolution import mask_change, sweep, table
 
@@ -69,8 +70,6 @@ def test_reachability_finds_voltages_that_make_a_known_shape_and_does_no_worse_t
 
 
 def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_shape_terms():
-    import pytest
-
     from src.analysis.condition_shape import condition_rows
     from src.analysis.condition_shape import table as shape_table
 
