@@ -272,3 +272,21 @@ def test_null_step_weight_removes_a_context_bias_and_keeps_the_target_a_fixed_po
     assert abs(expected) > 0.05
     ctl.null_step_weight = 0.5  # half the bias stays
     np.testing.assert_allclose(ctl.step(target, volts).v_hat, volts + 0.35)
+
+
+
+def test_gain_decay_shrinks_each_step_and_restarts_with_a_new_target(tmp_path, frames):
+    target, rest = frames
+    ctl = constant(tmp_path, 4.0, gain=0.5, gain_decay_steps=2.0)
+    ctl.set_target(target, 1)
+    v, steps = np.zeros((1, 3)), []
+    for _ in range(3):
+        new = ctl.step(rest, v).volts
+        steps.append(float((new - v)[0, 0]))
+        v = new
+    # K_t = 0.5 / (1 + t / 2): 0.5, 1/3, 1/4 of the remaining 4 − v
+    np.testing.assert_allclose(steps, [2.0, 2.0 / 3.0, 1.0 / 3.0], atol=1e-5)
+    ctl.set_target(target, 1)
+    np.testing.assert_allclose(ctl.step(rest, np.zeros((1, 3))).volts, np.full((1, 3), 2.0), atol=1e-5)
+    with pytest.raises(ValueError, match="gain_decay_steps = 0"):
+        constant(tmp_path, 4.0, gain_decay_steps=0)

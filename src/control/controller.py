@@ -1,7 +1,8 @@
 """Controllers that turn (current frame, current volts) into the next command, given a target frame.
 
 `WholeBodyController` is the paper's (SPEC §4): perception → actuator masks → (optional) mask
-reconstruction → one batched voltage-predictor pass for all modules → v ← clip(v + K(v̂ − v), 0, V_max).
+reconstruction → one batched voltage-predictor pass for all modules → v ← clip(v + K(v̂ − v), 0, V_max)
+(K constant, or falling over the run with `gain_decay_steps`).
 The target frame is perceived once, in `set_target`. A step whose image shows a different number of
 modules than the target is skipped: the command stays what it was (the loop decides when to give up).
 """
@@ -95,7 +96,8 @@ class WholeBodyController(VisualController):
 
     def __init__(self, perception: FramePerception, predictor: Controller, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
-                 target_in_current_base: bool = False, null_step_weight: float = 0.0, name: str = "") -> None:
+                 target_in_current_base: bool = False, null_step_weight: float = 0.0,
+                 gain_decay_steps: float | None = None, name: str = "") -> None:
         v_max = predictor.v_max if v_max is None else float(v_max)
         if abs(v_max - predictor.v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
@@ -132,6 +134,12 @@ class WholeBodyController(VisualController):
         self.gain = predictor.gain if gain is None else float(gain)
         if not 0.0 < self.gain <= 1.0:
             raise ValueError(f"controller {name!r}: gain K = {self.gain} is outside (0, 1]")
+        # K_t = K / (1 + t / τ): near the target each reading is mostly sensor noise, and a falling gain averages
+        # it out instead of chattering on it (a Robbins–Monro step size); None keeps K constant
+        self.gain_decay_steps = None if gain_decay_steps is None else float(gain_decay_steps)
+        if self.gain_decay_steps is not None and not self.gain_decay_steps > 0:
+            raise ValueError(f"controller {name!r}: gain_decay_steps = {gain_decay_steps} must be > 0 (or null)")
+        self.steps_taken = 0  # since the target was set
 
     def _on_target(self, obs: Observation) -> None:
         masks = obs.masks
@@ -141,6 +149,7 @@ class WholeBodyController(VisualController):
                                   f"front view {obs.n_modules}")
             masks = np.concatenate([masks, obs.side_masks], 1)
         self.target_masks = masks
+        self.steps_taken = 0
 
     def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
         volts = np.asarray(volts, float)
@@ -173,7 +182,10 @@ class WholeBodyController(VisualController):
             v_hat = self._step_minus_null_step(masks, target, volts)
         else:
             v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
-        new = control_update(volts, v_hat, self.gain, self.v_max)
+        gain = self.gain if self.gain_decay_steps is None else \
+            self.gain / (1.0 + self.steps_taken / self.gain_decay_steps)
+        self.steps_taken += 1
+        new = control_update(volts, v_hat, gain, self.v_max)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}

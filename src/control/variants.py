@@ -21,7 +21,7 @@ from src.perception.frames import FrameConfig
 
 KEYS = {
     "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain", "target_in_current_base",
-                "null_step_weight"},
+                "null_step_weight", "gain_decay_steps"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 
@@ -74,7 +74,8 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
                                    filler=filler,
                                    gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel,
                                    target_in_current_base=bool(variant.get("target_in_current_base", False)),
-                                   null_step_weight=float(variant.get("null_step_weight") or 0.0), name=name)
+                                   null_step_weight=float(variant.get("null_step_weight") or 0.0),
+                                   gain_decay_steps=variant.get("gain_decay_steps"), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
     patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))  # used by the oracle only
