@@ -7,3 +7,4 @@ defaults:
 
 checkpoint: controller_ours_2view.pt
 target_in_current_base: false  # measured no better with the side channel (N = 4, 5: 0.52 / 0.51 vs 0.49 / 0.47)
+gain_decay_steps: null         # constant K: the falling gain was measured for the front view only

@@ -287,10 +287,14 @@ def variant_setting(exp: dict | None, variant: str, key: str) -> object | None:
 
 def null_step_text(exp: dict | None) -> str:
     weight = variant_setting(exp, OURS, "null_step_weight")
-    if not weight:
-        return ""
-    return (f"Each step subtracts {fmt(float(weight), 2)} × the network's step toward the current masks themselves "
-            "(the null step), which carries the bias a module's chain context puts into both readings. ")
+    decay = variant_setting(exp, OURS, "gain_decay_steps")
+    text = "" if not weight else (
+        f"Each step subtracts {fmt(float(weight), 2)} × the network's step toward the current masks themselves "
+        "(the null step), which carries the bias a module's chain context puts into both readings. ")
+    if decay:
+        text += (f"The gain falls over a run as K / (1 + t / {fmt(float(decay), 0)}) at step t = 0, 1, …, so the "
+                 "noisy readings near the target move the robot less and less. ")
+    return text
 
 
 def ours_rows(exps: dict[str, dict | None]) -> list[str]:
@@ -353,13 +357,19 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
                 rc["final_nmse_mean"] <= 1.5 * nominal["final_nmse_mean"]
             rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal | "
                         f"{verdict(ok)} |")
-            if cond == "affine":  # the image metric cannot reach nominal here: the shape is what to judge
-                ot, pt = (paired_tip_errors(exp, f"{v}:{cond}", v, n) for v in (OURS, PAPER))
-                shape = "–" if ot is None else f"{ot[0]:.0f} vs {ot[1]:.0f} mm nominal ({ot[2]} postures)"
-                rows.append(f"| affine, shape: final tip error (N={n}, postures both finished) | {shape} | "
-                            f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal (the "
-                            f"target image is not warped, so image MSE cannot reach nominal) | "
-                            f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
+            # the condition changes the image at the target shape itself (the light, the load, the warp), so the
+            # image metric has a floor above nominal's; the shape in world mm is judged beside it
+            ot, pt = (paired_tip_errors(exp, f"{v}:{cond}", v, n) for v in (OURS, PAPER))
+            shape = "–" if ot is None else f"{ot[0]:.0f} vs {ot[1]:.0f} mm nominal ({ot[2]} postures)"
+            two = paired_tip_errors(exp, f"{OURS_2VIEW}:{cond}", OURS_2VIEW, n)
+            if two is not None:  # the side view: does it read what the condition does in depth?
+                shape += f"; ours_2view {two[0]:.0f} vs {two[1]:.0f} mm ({two[2]})"
+            floor = None if rc is None else rc.get("condition_floor_nmse_mean")
+            why = ("the target image is not warped, so image MSE cannot reach nominal" if cond == "affine" else
+                   f"under {cond} the target's own voltages already give NMSE {fmt(floor)}")
+            rows.append(f"| {cond}, shape: final tip error (N={n}, postures both finished) | {shape} | "
+                        f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal ({why}) | "
+                        f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
     return rows
 
 
@@ -511,7 +521,8 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         grid = overlay_figure(figures / "payload_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
         lines.extend([figure_link(fig, md_dir, "payload curves"), "",
-                      *per_n_table(exp, [OURS, f"{OURS}:payload", PAPER, f"{PAPER}:payload"], condition_floor=True), "",
+                      *per_n_table(exp, [s for v in (OURS, OURS_2VIEW, PAPER) for s in (v, f"{v}:payload")
+                                         if s in exp["metrics"]["results"]], condition_floor=True), "",
                       figure_link(grid, md_dir, "payload overlays")])
 
     def mask_loss(exp: dict) -> None:
