@@ -274,7 +274,6 @@ def test_null_step_weight_removes_a_context_bias_and_keeps_the_target_a_fixed_po
     np.testing.assert_allclose(ctl.step(target, volts).v_hat, volts + 0.35)
 
 
-
 def test_gain_decay_shrinks_each_step_and_restarts_with_a_new_target(tmp_path, frames):
     target, rest = frames
     ctl = constant(tmp_path, 4.0, gain=0.5, gain_decay_steps=2.0)
