@@ -485,7 +485,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         finals = [r["final_nmse"] for r in exp["runs"] if r["status"] == "finished"]
         lines.extend([figure_link(fig, md_dir, "repeatability curves"), "",
                       f"Final normalized MSE per trial: {', '.join(fmt(v, 3) for v in finals) or '–'}.", "",
-                      *per_n_table(exp, [v for v in (OURS, PAPER) if v in exp["metrics"]["results"]])])
+                      *per_n_table(exp, [OURS, PAPER])])
 
     def ablation(exp: dict) -> None:
         groups = {label: {int(n): (r["final_nmse_mean"], r["final_nmse_std"])
@@ -521,8 +521,8 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         grid = overlay_figure(figures / "payload_overlays.png", exp,
                               [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
         lines.extend([figure_link(fig, md_dir, "payload curves"), "",
-                      *per_n_table(exp, [s for v in (OURS, OURS_2VIEW, PAPER) for s in (v, f"{v}:payload")
-                                         if s in exp["metrics"]["results"]], condition_floor=True), "",
+                      *per_n_table(exp, [s for v in (OURS, OURS_2VIEW, PAPER) for s in (v, f"{v}:payload")],
+                                  condition_floor=True), "",
                       figure_link(grid, md_dir, "payload overlays")])
 
     def mask_loss(exp: dict) -> None:
