@@ -22,8 +22,8 @@ repro: venv          ## the whole pipeline on the simulated rig, default profile
 smoke: venv          ## the same pipeline on the tiny smoke profile, in a scratch workspace (.smoke/)
 	python -m src.smoke --dir .smoke
 
-test: venv           ## the test suite (tiny profile, same code paths), on two workers
-	python -m pytest -q -n 2 --dist worksteal
+test: venv           ## the test suite (tiny profile, same code paths)
+	python -m pytest -q
 
 lint: venv
 	ruff check src tests

@@ -7,12 +7,6 @@ from src.config import load_rig_config
 from src.rig.base import Frame, Rig
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The end-to-end pipeline first: `make test` runs two workers that steal queued tests from each other
-    (`-n 2 --dist worksteal`), so one spends the run on it while the other works through everything else."""
-    items.sort(key=lambda item: item.get_closest_marker("end_to_end") is None)  # stable: otherwise as collected
-
-
 @pytest.fixture(scope="session")
 def rig_cfg() -> dict:
     return load_rig_config("sim")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 import yaml
 from pycocotools.coco import COCO
 
@@ -12,7 +11,6 @@ from src import smoke
 from src.config import ROOT, deep_merge, load_params
 
 
-@pytest.mark.end_to_end
 def test_smoke_pipeline_runs_through_dvc(tmp_path):
     ws = smoke.run(tmp_path / "ws")
     summary = json.loads((ws / "data/capture/summary.json").read_text())
