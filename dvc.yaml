@@ -81,6 +81,7 @@ stages:
       deps:
         - src/stages/labelme_to_coco.py
         - src/data/coco.py
+        - src/data/atomic.py
         - ${item.input}
       params:
         - coco_${key}
@@ -146,7 +147,7 @@ stages:
         --poses ${item.poses} --out ${item.out}
       deps:
         - src/stages/actuator_patches.py
-        - src/perception/extractor.py
+        - src/perception
         - models/module_segmenter.pt
         - ${item.poses}
       params:
@@ -230,6 +231,8 @@ stages:
     deps:
       - src/stages/mask_dataset.py
       - src/data/capture.py
+      - src/data/labelme.py
+      - src/data/atomic.py
       - src/learning/maskset.py
       - src/perception
       - models/module_segmenter.pt
@@ -258,6 +261,8 @@ stages:
       - src/stages/side_channel.py
       - src/perception
       - src/data/capture.py
+      - src/data/labelme.py
+      - src/data/atomic.py
       - src/learning/maskset.py
       - models/module_segmenter_side.pt
       - data/learning/base_ours.npz
@@ -286,6 +291,7 @@ stages:
       deps:
         - src/stages/augment.py
         - src/learning/augment.py
+        - src/learning/maskset.py
         - ${item.base}
         - data/capture/poses
       params:
@@ -312,6 +318,7 @@ stages:
       deps:
         - src/stages/augment.py
         - src/learning/augment.py
+        - src/learning/maskset.py
         - src/perception
         - models/module_segmenter.pt
         - ${item.base}
@@ -343,6 +350,7 @@ stages:
         - src/stages/train_controller.py
         - src/learning/train.py
         - src/learning/models.py
+        - src/learning/maskset.py
         - ${item.data}
       params:
         - ${key}
@@ -416,7 +424,12 @@ stages:
       deps:
         - src/stages/evaluate.py
         - src/control
-        - src/experiments
+        - src/experiments/config.py
+        - src/experiments/runner.py
+        - src/experiments/metrics.py
+        - src/experiments/outputs.py
+        - src/experiments/plots.py
+        - src/experiments/targets.py
         - src/perception
         - src/learning/models.py
         - src/rig
@@ -462,7 +475,9 @@ stages:
       --figures reports/figures --capture data/capture/summary.json --learning reports/learning
     deps:
       - src/stages/report.py
-      - src/experiments
+      - src/experiments/summary.py
+      - src/experiments/metrics.py
+      - src/experiments/plots.py
       - reports/experiments
       - data/capture/summary.json
       - reports/learning/controller_paper.json
