@@ -135,6 +135,11 @@ def test_a_perturbed_shape_is_compared_with_nominal_on_the_postures_both_finishe
             run("ours:affine", "leftward", 40.0)]
     assert paired_tip_errors({"runs": runs}, "ours:affine", "ours", 5) == (70.0, 70.0, 2)  # rightward left out
     assert paired_tip_errors({"runs": runs}, "ours:affine", "ours", 3) is None
+    # the other series from another experiment (mask loss against structural): its own series name, same pairing
+    masked = [run("ours_with_reconstruction", "twisted", 90.0), run("ours_with_reconstruction", "rightward", 10.0)]
+    assert paired_tip_errors({"runs": masked}, "ours_with_reconstruction", "ours", 5, exp_b={"runs": runs}) == \
+        (50.0, 140.0, 2)
+    assert paired_tip_errors({"runs": masked}, "ours_with_reconstruction", "ours", 5) is None
 
 
 def test_user_target_voltages_set_the_module_count(tiny_models, tmp_path):

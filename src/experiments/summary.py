@@ -147,34 +147,41 @@ def finals_by_n(exp: dict | None, series: str) -> dict[int, float]:
             if r["final_nmse_mean"] is not None}
 
 
-def paired_finals(exp: dict | None, a: str, b: str, key: str = "final_nmse",
-                  nominal_only: bool = True) -> dict[int, tuple[float, float, int]]:
+def paired_finals(exp: dict | None, a: str, b: str, key: str = "final_nmse", nominal_only: bool = True,
+                  exp_b: dict | None = None) -> dict[int, tuple[float, float, int]]:
     """Per N: mean final `key` of `a` and of `b` over the (posture, trial) runs that both finished, and how many.
 
     A run that fails (a module miscount) drops out of its own series' mean only; comparing the two means
     over different postures would credit whichever series failed on a hard posture. `nominal_only`: runs
-    of the nominal condition only (a perturbed series, `ours:affine`, set `False`).
+    of the nominal condition only (a perturbed series, `ours:affine`, set `False`). `exp_b`: `b`'s runs come
+    from that experiment (same postures and targets, e.g. mask loss against structural).
     """
     if exp is None:
         return {}
-    finals: dict[tuple[str, int], dict[tuple[str, int], float]] = {}
-    for r in exp["runs"]:
-        if r.get("status") == "finished" and (not nominal_only or r.get("condition") == "nominal") \
-                and r.get(key) is not None:
-            finals.setdefault((r["series"], int(r["n_modules"])), {})[(r["posture"], int(r["trial"]))] = r[key]
+
+    def finals(e: dict, series: str) -> dict[int, dict[tuple[str, int], float]]:
+        out: dict[int, dict[tuple[str, int], float]] = {}
+        for r in e["runs"]:
+            if r["series"] == series and r.get("status") == "finished" and r.get(key) is not None \
+                    and (not nominal_only or r.get("condition") == "nominal"):
+                out.setdefault(int(r["n_modules"]), {})[(r["posture"], int(r["trial"]))] = r[key]
+        return out
+
+    runs_a, runs_b = finals(exp, a), finals(exp if exp_b is None else exp_b, b)
     out = {}
-    for n in sorted(n for series, n in finals if series == a):
-        runs_a, runs_b = finals[(a, n)], finals.get((b, n), {})
-        common = sorted(set(runs_a) & set(runs_b))
+    for n in sorted(runs_a):
+        common = sorted(set(runs_a[n]) & set(runs_b.get(n, {})))
         if common:
-            out[n] = (float(np.mean([runs_a[k] for k in common])), float(np.mean([runs_b[k] for k in common])),
+            out[n] = (float(np.mean([runs_a[n][k] for k in common])), float(np.mean([runs_b[n][k] for k in common])),
                       len(common))
     return out
 
 
-def paired_tip_errors(exp: dict | None, a: str, b: str, n: int) -> tuple[float, float, int] | None:
-    """Mean final tip error (mm) of series `a` and of `b` at N = n over the (posture, trial) runs both finished."""
-    return paired_finals(exp, a, b, "final_tip_error_mm", nominal_only=False).get(n)
+def paired_tip_errors(exp: dict | None, a: str, b: str, n: int,
+                      exp_b: dict | None = None) -> tuple[float, float, int] | None:
+    """Mean final tip error (mm) of series `a` and of `b` (in `exp_b` if given) at N = n over the (posture,
+    trial) runs both finished."""
+    return paired_finals(exp, a, b, "final_tip_error_mm", nominal_only=False, exp_b=exp_b).get(n)
 
 
 def top(exp: dict | None, series: str) -> tuple[int | None, dict | None]:
@@ -348,6 +355,20 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
                     f"{fmt(with_[n])} → {fmt(without[n])} | {fmt(finals_by_n(ml, 'with_reconstruction').get(n))} → "
                     f"{fmt(finals_by_n(ml, 'without_reconstruction').get(n))} | with ≤ 1.5× normal, without clearly "
                     f"worse (≥ +0.05) | {verdict(ok)} |")
+        # at N = 1 the image metric of a bend in depth reacts to a tenth of a volt on the muscles facing the
+        # camera that hardly moves the tip, so the shape is judged beside it, against structural on the same targets
+        tip_with = paired_tip_errors(ml, "ours_with_reconstruction", OURS, n, exp_b=st)
+        tip_without = paired_tip_errors(ml, "ours_without_reconstruction", OURS, n, exp_b=st)
+        paper_with = paired_tip_errors(ml, "with_reconstruction", PAPER, n, exp_b=st)
+        paper_without = paired_tip_errors(ml, "without_reconstruction", PAPER, n, exp_b=st)
+        if tip_with is not None and tip_without is not None:
+            counts = f"{tip_with[2]}" if tip_without[2] == tip_with[2] else f"{tip_with[2]} / {tip_without[2]}"
+            paper_shape = "–" if paper_with is None or paper_without is None else \
+                f"{paper_with[0]:.1f} → {paper_without[0]:.1f} mm (normal {paper_with[1]:.1f})"
+            rows.append(f"| mask loss N={n}, shape: final tip error with → without reconstruction (postures all "
+                        f"finished) | {tip_with[0]:.1f} → {tip_without[0]:.1f} mm (normal {tip_with[1]:.1f} mm, "
+                        f"{counts} postures) | {paper_shape} | with ≤ 1.5× normal | "
+                        f"{verdict(tip_with[0] <= 1.5 * tip_with[1])} |")
     for exp, conds in ((pert, ("lighting", "obstacle", "affine")), (pay, ("payload",))):
         n, nominal = top(exp, OURS)
         for cond in conds:
