@@ -34,7 +34,7 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
     from src.control.variants import build_controller
     from src.experiments import metrics as M
     from src.experiments.config import compose_config
-    from src.experiments.runner import with_side_view
+    from src.experiments.runner import run_seed, target_seed, with_side_view
     from src.experiments.targets import capture_target, posture_volts
     from src.rig import make_rig
 
@@ -59,7 +59,7 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
             for p_index, posture in enumerate(postures):
                 volts = posture_volts(cfg["postures"], posture, n, v_max)
                 p_seed = _structural_index(cfg["exp"], n, posture, p_index)
-                target = capture_target(rig, posture, volts, [cfg["seed"], n, p_seed, 7])
+                target = capture_target(rig, posture, volts, target_seed(cfg["seed"], n, p_seed))
                 for name, controller in controllers.items():
                     records: list[dict] = []
 
@@ -72,7 +72,7 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
 
                     run_id = f"{name}_n{n}_{posture}"
                     rig.vent()
-                    rig.reseed([cfg["seed"], n, p_seed, 0, 1])
+                    rig.reseed(run_seed(cfg["seed"], n, p_seed, 0, 0))
                     try:
                         controller.set_target(target.frame, n)
                         run_episode(rig, controller, steps, initial_volts=volts, on_step=on_step)
@@ -89,8 +89,9 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
 
 
 def _structural_index(exp: dict, n: int, posture: str, fallback: int) -> int:
-    """The target's index in the structural experiment's plan (N-major), which seeds its noise streams: the
-    target capture and the sensor noise are then the ones of the experiment's run from 0 V."""
+    """The target's index in the structural experiment's plan (`runner.plan_targets`, N-major), which seeds its
+    noise streams (`runner.target_seed`, `runner.run_seed`): the target capture and the sensor noise are then the
+    ones of the experiment's run from 0 V."""
     if n in exp["module_counts"] and posture in exp["postures"]:
         return exp["module_counts"].index(n) * len(exp["postures"]) + exp["postures"].index(posture)
     return fallback

@@ -328,6 +328,16 @@ def _tracking(enabled: bool, *args, **kwargs) -> contextlib.AbstractContextManag
     return mlflow_run(*args, **kwargs) if enabled else contextlib.nullcontext(NoTracking())
 
 
+def target_seed(seed: int, n: int, target_index: int) -> list[int]:
+    """The noise streams of a target's capture: `target_index` is its place in `plan_targets` (N-major)."""
+    return [seed, n, target_index, 7]
+
+
+def run_seed(seed: int, n: int, target_index: int, trial: int, condition_index: int) -> list[int]:
+    """The noise streams of one run (the sensor noise of its captures), given its target's place in the plan."""
+    return [seed, n, target_index, trial, 1 + condition_index]
+
+
 def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[tuple[int, str, np.ndarray | None,
                                                                                   Frame | None]]:
     """(N, posture, hidden volts or None, target frame or None) for every target of the experiment."""
@@ -452,7 +462,8 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                     if tn != n:
                         continue
                     if frame is None:
-                        target = capture_target(pool.get(n, NOMINAL), posture, volts, [cfg["seed"], n, p_index, 7])
+                        target = capture_target(pool.get(n, NOMINAL), posture, volts,
+                                                target_seed(cfg["seed"], n, p_index))
                     else:
                         target = Target(posture, n, frame, None, None)
                     outputs.write_target(n, posture, target.frame)
@@ -463,7 +474,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                         for trial in range(trials):
                             for variant, controller in controllers.items():
                                 spec = RunSpec(variant, condition, n, target.posture, trial)
-                                seed = [cfg["seed"], n, p_index, trial, 1 + c_index]
+                                seed = run_seed(cfg["seed"], n, p_index, trial, c_index)
                                 summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed, seen)
                                 summaries.append(summary)
                                 log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
