@@ -20,7 +20,7 @@ from src.data.atomic import write_png
 from src.experiments import metrics as M
 from src.experiments.outputs import STEP_FIELDS
 from src.experiments.runner import ExperimentError, run_experiment
-from src.experiments.summary import build_summary, paired_finals, paired_tip_errors
+from src.experiments.summary import build_summary, paired_finals, paired_tip_errors, perception_phrase
 from src.rig.sim import SimRig
 from tests.test_experiments_support import EXPERIMENTS, RecordingSim, experiment_config
 
@@ -95,6 +95,13 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
         assert f"(figures/{name}.png)" in text and (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000
     assert "N=2: no 5-module runs" in text  # the smoke profile says so instead of claiming the 5-module figure
     assert "× the network's step toward the current masks themselves (the null step)" in text  # from its config.yaml
+
+
+def test_perception_phrase_names_the_exceptions():
+    learned = [{"ours": "learned", "paper": "learned"}, {"paper": "learned", "ibvs_broyden": "learned"}]
+    assert perception_phrase(learned) == "learned for every variant"
+    mixed = [*learned, {"ours": "oracle"}]
+    assert perception_phrase(mixed) == "learned for `ibvs_broyden`, `ours`, `paper`; oracle for `ours`"
 
 
 def test_steps_to_90pct_and_aggregation():

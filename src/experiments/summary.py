@@ -432,6 +432,17 @@ def load_timings(capture_summary: Path | None, learning_dir: Path | None) -> dic
     return out
 
 
+def perception_phrase(modes: list[dict[str, str]]) -> str:
+    """The perception of every variant in one phrase, from each experiment's {variant: mode}."""
+    by_mode: dict[str, set[str]] = {}
+    for variant_modes in modes:
+        for variant, mode in variant_modes.items():
+            by_mode.setdefault(mode, set()).add(variant)
+    if len(by_mode) == 1:
+        return f"{next(iter(by_mode))} for every variant"
+    return "; ".join(f"{mode} for {', '.join(f'`{v}`' for v in sorted(vs))}" for mode, vs in sorted(by_mode.items()))
+
+
 def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: Path | None = None,
                   learning_dir: Path | None = None) -> str:
     names = ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline")
@@ -444,11 +455,11 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         write_text(out_md, "\n".join(lines) + "\n")
         return "\n".join(lines)
     m0 = ran[0]["metrics"]
-    perception = sorted({json.dumps(e["metrics"]["perception"]) for e in ran})
+    perception = perception_phrase([e["metrics"]["perception"] for e in ran])
     frames = m0.get("frames_per_capture", 1)
     lines += [f"Rig: **{m0['rig']}**; {m0['steps']} control steps per run; each capture the mean of {frames} camera "
-              f"frame{'s' if frames != 1 else ''}; perception: "
-              f"{', '.join(perception)}. Normalized MSE = MSE(target, current) / MSE at step 0 (RGB, 0–255); "
+              f"frame{'s' if frames != 1 else ''}; perception: {perception}. "
+              "Normalized MSE = MSE(target, current) / MSE at step 0 (RGB, 0–255); "
               "mean ± std (sample) over target postures (or trials). \"Steps to 90 %\": first step of the mean "
               "curve reaching 90 % of its final reduction. The noise floor is MSE between two captures of the "
               "target pose, divided by the run's initial MSE: no controller can go below it. Tip/backbone "
