@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import yaml
 from pycocotools.coco import COCO
@@ -52,6 +56,22 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     # a second repro finds everything up to date and does not capture again
     smoke.run(ws)
     assert json.loads((ws / "data/capture/summary.json").read_text()) == summary
+    # shared through a DVC remote: a copy holding what git holds is up to date after `dvc pull`
+    from dvc.repo import Repo
+
+    def dvc(*args: str, cwd: Path) -> str:
+        return subprocess.run([sys.executable, "-m", "dvc", *args], cwd=cwd, check=True, capture_output=True,
+                              text=True).stdout
+
+    dvc("remote", "add", "-d", "lab", str(tmp_path / "remote"), cwd=ws)
+    dvc("push", "-q", cwd=ws)
+    with Repo(str(ws)) as repo:
+        cached = {Path(out.fs_path) for out in repo.index.outs if out.use_cache} | {ws / ".dvc/cache", ws / ".dvc/tmp"}
+    copy = tmp_path / "copy"
+    shutil.copytree(ws, copy, ignore=lambda d, names: {n for n in names if Path(d) / n in cached})
+    assert "not in cache" in dvc("status", cwd=copy)
+    dvc("pull", "-q", cwd=copy)
+    assert "Data and pipelines are up to date" in dvc("status", cwd=copy)
 
 
 def test_smoke_overrides_only_keys_that_exist():
