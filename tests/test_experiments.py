@@ -98,9 +98,10 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
 
 
 def test_perception_phrase_names_the_exceptions():
-    learned = [{"ours": "learned", "paper": "learned"}, {"paper": "learned", "ibvs_broyden": "learned"}]
+    learned = [{"variants": ["ours", "paper"], "perception": {"ours": "learned", "paper": "learned"}},
+               {"variants": ["paper", "ibvs_broyden"], "perception": "learned"}]  # `perception=learned` for the run
     assert perception_phrase(learned) == "learned for every variant"
-    mixed = [*learned, {"ours": "oracle"}]
+    mixed = [*learned, {"variants": ["ours"], "perception": "oracle"}]
     assert perception_phrase(mixed) == "learned for `ibvs_broyden`, `ours`, `paper`; oracle for `ours`"
 
 

@@ -432,12 +432,14 @@ def load_timings(capture_summary: Path | None, learning_dir: Path | None) -> dic
     return out
 
 
-def perception_phrase(modes: list[dict[str, str]]) -> str:
-    """The perception of every variant in one phrase, from each experiment's {variant: mode}."""
+def perception_phrase(metrics: list[dict]) -> str:
+    """The perception of every variant in one phrase, from each experiment's metrics: `perception` is {variant: mode},
+    or one mode for all its `variants` when `perception=` was set for the whole run."""
     by_mode: dict[str, set[str]] = {}
-    for variant_modes in modes:
-        for variant, mode in variant_modes.items():
-            by_mode.setdefault(mode, set()).add(variant)
+    for m in metrics:
+        modes = m["perception"] if isinstance(m["perception"], dict) else dict.fromkeys(m["variants"], m["perception"])
+        for variant, mode in modes.items():
+            by_mode.setdefault(str(mode), set()).add(variant)
     if len(by_mode) == 1:
         return f"{next(iter(by_mode))} for every variant"
     return "; ".join(f"{mode} for {', '.join(f'`{v}`' for v in sorted(vs))}" for mode, vs in sorted(by_mode.items()))
@@ -455,7 +457,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         write_text(out_md, "\n".join(lines) + "\n")
         return "\n".join(lines)
     m0 = ran[0]["metrics"]
-    perception = perception_phrase([e["metrics"]["perception"] for e in ran])
+    perception = perception_phrase([e["metrics"] for e in ran])
     frames = m0.get("frames_per_capture", 1)
     lines += [f"Rig: **{m0['rig']}**; {m0['steps']} control steps per run; each capture the mean of {frames} camera "
               f"frame{'s' if frames != 1 else ''}; perception: {perception}. "
