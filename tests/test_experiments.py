@@ -262,10 +262,11 @@ def test_partial_results_survive_a_kill(tiny_models, tmp_path):
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     second = out / "runs" / "paper_n1_leftward_t0" / "steps.csv"
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 180
     try:
         while time.monotonic() < deadline and proc.poll() is None:
-            if second.is_file() and len(second.read_text().splitlines()) >= 4:
+            # 4 steps in the run's own file: the experiment's file, appended right after it, holds at least 3
+            if second.is_file() and len(second.read_text().splitlines()) >= 5:
                 break
             time.sleep(0.2)
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
