@@ -6,6 +6,8 @@ import pytest
 
 from src.analysis.mask_resolution import mask_change, sweep, table
 
+pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
+
 
 def test_mask_change_counts_differing_pixels():
     a = np.zeros((3, 4, 4), np.uint8)
@@ -89,3 +91,17 @@ def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_sha
         shape_table(rows)
     with pytest.raises(KeyError, match="no series 'paper'"):
         condition_rows(metrics, "paper")
+
+
+def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_models):
+    from src.analysis.target_detections import table, target_detections
+
+    rows = target_detections(["exp=structural", "exp.module_counts=[2]", "exp.postures=[forward,backward]",
+                              "frames_per_capture=1"], tiny_models)
+    assert [(r["n_modules"], r["posture"]) for r in rows] == [(2, "forward"), (2, "backward")]
+    for r in rows:
+        assert len(r["module_px"]) == 2 and min(r["module_px"]) > 500  # both modules visible in the label map
+        assert r["kept"] <= 2 and r["scores"] == sorted(r["scores"], reverse=True)
+    text = table([*rows, {**rows[0], "kept": 1}])
+    assert text.count("**missed**") == sum(r["kept"] != 2 for r in rows) + 1
+    assert "| 2 | forward | 1 of 2 (**missed**) |" in text
