@@ -102,6 +102,24 @@ def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_m
     for r in rows:
         assert len(r["module_px"]) == 2 and min(r["module_px"]) > 500  # both modules visible in the label map
         assert r["kept"] <= 2 and r["scores"] == sorted(r["scores"], reverse=True)
-    text = table([*rows, {**rows[0], "kept": 1}])
-    assert text.count("**missed**") == sum(r["kept"] != 2 for r in rows) + 1
-    assert "| 2 | forward | 1 of 2 (**missed**) |" in text
+        assert len(r["module_iou"]) == 2 and all(0.0 <= v <= 1.0 for v in r["module_iou"])
+    good = {**rows[0], "kept": 2, "module_iou": [0.9, 0.8]}
+    text = table([good, {**good, "posture": "backward", "module_iou": [0.9, 0.2]},
+                  {**good, "posture": "leftward", "kept": 1, "module_iou": [0.9, 0.0]}])
+    assert "| 2 | forward | 2 | 2 | " in text
+    assert "| 2 | backward | 2 | 1 of 2 (**missed**) |" in text  # two kept, one of them not on its own module
+    assert "| 2 | leftward | 1 of 2 (**missed**) | 1 of 2 (**missed**) |" in text
+
+
+def test_a_module_is_found_only_by_a_detection_of_its_own():
+    from src.analysis.target_detections import match_modules
+
+    top, tip = np.zeros((10, 10), bool), np.zeros((10, 10), bool)
+    top[:5], tip[5:] = True, True
+    half_top = np.zeros((10, 10), bool)
+    half_top[:5, :5] = True
+    # the top module twice (the second box over the neighbour of a foreshortened tip): the tip stays unfound
+    assert match_modules(np.stack([top, half_top]), [top, tip]) == [1.0, 0.0]
+    # one box over both modules serves one of them only
+    assert match_modules(np.stack([top | tip, tip]), [top, tip]) == [0.5, 1.0]
+    assert match_modules(np.zeros((0, 10, 10), bool), [top, tip]) == [0.0, 0.0]

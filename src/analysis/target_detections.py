@@ -7,8 +7,11 @@ A target whose modules are not all found fails every variant's run before the fi
 modules detected, the robot has 4"). This renders each target exactly as the experiment does (its posture, its
 noise streams, the experiment's frame averaging), runs the module segmenter with the run-time choices of
 params.yaml `perception` (threshold, fill floor, at most N kept), and reports per target: modules kept against
-N, the best raw proposal scores, and each module's visible area in the sim's label map (a module seen end-on
-shows a fraction of the area of one facing the camera, which is where the misses are).
+N, the best raw proposal scores, each module's visible area in the sim's label map (a module seen end-on shows a
+fraction of the area of one facing the camera, which is where the misses are) and the mask IoU of the kept
+detection matched to it, against the outline the segmenter was trained on (the convex hull of the module's
+muscles). A count of N kept is not N found: a foreshortened tip module can be "found" as a second box over its
+neighbour, so a module counts as found only when a detection of its own covers it at IoU >= 0.5.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+
+FOUND_IOU = 0.5  # a kept detection covers a true module when their masks overlap this much
 
 
 def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict]:
@@ -53,23 +58,63 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
             target = capture_target(rigs[n], posture, volts, target_seed(cfg["seed"], n, index))
             with torch.inference_mode():
                 raw = predict(detector.model, [target.frame.image], detector.device)[0]
-            boxes, _ = detector.detect(target.frame.image, keep=n)
+            boxes, masks = detector.detect(target.frame.image, keep=n)
+            truth = [module_outline(target.frame.labels, m) for m in range(n)]
             rows.append({"n_modules": n, "posture": posture, "kept": len(boxes),
                          "scores": [round(float(s), 3) for s in np.sort(raw["scores"])[::-1][:n + 2]],
-                         "module_px": [int(L.module_mask(target.frame.labels, m).sum()) for m in range(n)]})
+                         "module_px": [int(L.module_mask(target.frame.labels, m).sum()) for m in range(n)],
+                         "module_iou": [round(v, 3) for v in match_modules(masks, truth)]})
     finally:
         for rig in rigs.values():
             rig.close()
     return rows
 
 
+def module_outline(labels: np.ndarray, module: int) -> np.ndarray:
+    """What the module segmenter was trained to mask: the filled convex hull of the module's muscles (the
+    polygon its LabelMe annotation holds)."""
+    import cv2
+
+    from src.data.labelme import hull_polygon
+    from src.rig import labels as L
+
+    mask = np.zeros(labels.shape, np.uint8)
+    hull = hull_polygon(L.module_mask(labels, module))
+    if hull is not None:
+        cv2.fillPoly(mask, [np.round(np.array(hull)).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def match_modules(detections: np.ndarray, truth: list[np.ndarray]) -> list[float]:
+    """Mask IoU of each true module with the detection matched to it, greedily by IoU, one detection per module
+    (0.0 where none is left that overlaps it)."""
+    iou = np.zeros((len(truth), len(detections)))
+    for i, t in enumerate(truth):
+        for j, d in enumerate(detections):
+            union = np.logical_or(t, d).sum()
+            iou[i, j] = np.logical_and(t, d).sum() / union if union else 0.0
+    best = [0.0] * len(truth)
+    while iou.size and iou.max() > 0:
+        i, j = np.unravel_index(np.argmax(iou), iou.shape)
+        best[i] = float(iou[i, j])
+        iou[i, :], iou[:, j] = -1.0, -1.0
+    return best
+
+
+def found(row: dict, min_iou: float = FOUND_IOU) -> int:
+    return sum(v >= min_iou for v in row["module_iou"])
+
+
 def table(rows: list[dict]) -> str:
-    lines = ["| N | posture | modules kept | best proposal scores | visible module area, px (top → tip) |",
-             "|---|---|---|---|---|"]
+    lines = ["| N | posture | modules kept | found (IoU ≥ 0.5) | best proposal scores | visible module area, px "
+             "(top → tip) | mask IoU (top → tip) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        kept = f"{r['kept']}" + ("" if r["kept"] == r["n_modules"] else f" of {r['n_modules']} (**missed**)")
-        lines.append(f"| {r['n_modules']} | {r['posture']} | {kept} | {' · '.join(f'{s:.2f}' for s in r['scores'])}"
-                     f" | {' · '.join(str(a) for a in r['module_px'])} |")
+        n = r["n_modules"]
+        kept = f"{r['kept']}" + ("" if r["kept"] == n else f" of {n} (**missed**)")
+        hit = f"{found(r)}" + ("" if found(r) == n else f" of {n} (**missed**)")
+        lines.append(f"| {n} | {r['posture']} | {kept} | {hit} | {' · '.join(f'{s:.2f}' for s in r['scores'])}"
+                     f" | {' · '.join(str(a) for a in r['module_px'])}"
+                     f" | {' · '.join(f'{v:.2f}' for v in r['module_iou'])} |")
     return "\n".join(lines)
 
 
@@ -83,8 +128,9 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     rows = target_detections([f"exp={args.exp}", *args.overrides], args.models)
     print(table(rows))
-    missed = [r for r in rows if r["kept"] != r["n_modules"]]
-    print(f"\n{len(rows) - len(missed)} of {len(rows)} targets: every module found")
+    missed = [r for r in rows if found(r) != r["n_modules"]]
+    print(f"\n{len(rows) - len(missed)} of {len(rows)} targets: every module found (a detection of its own at "
+          f"mask IoU >= {FOUND_IOU})")
     if args.out:
         from src.data.atomic import write_text
 
