@@ -1,5 +1,7 @@
 """src.analysis: measurements that explain results."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -123,3 +125,26 @@ def test_a_module_is_found_only_by_a_detection_of_its_own():
     # one box over both modules serves one of them only
     assert match_modules(np.stack([top | tip, tip]), [top, tip]) == [0.5, 1.0]
     assert match_modules(np.zeros((0, 10, 10), bool), [top, tip]) == [0.0, 0.0]
+
+
+def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
+    from src.analysis.posture_table import load_runs, posture_table
+
+    def run(n: int, posture: str, nmse: float | None, trial: int = 0, status: str = "finished",
+            condition: str = "nominal", series: str = "ours") -> dict:
+        return {"series": series, "n_modules": n, "posture": posture, "trial": trial, "status": status,
+                "condition": condition, "final_nmse": nmse}
+
+    runs = [run(1, "twisted", 0.04), run(1, "backward", 0.2), run(1, "backward", 0.4, trial=1),
+            run(5, "twisted", 0.3), run(5, "backward", None, status="failed"),
+            run(5, "twisted", 0.9, condition="dim"), run(1, "twisted", 0.5, series="paper")]
+    lines = posture_table(runs, ["ours", "paper"])
+    assert lines[0] == "| series | N | twisted | backward |"
+    # trials average, a failed posture says so, another condition and another series stay out of the row
+    assert lines[2:] == ["| ours | 1 | 0.04 | 0.30 |", "| ours | 5 | 0.30 | failed |", "| paper | 1 | 0.50 | – |"]
+    with pytest.raises(FileNotFoundError, match="evaluate@structural"):
+        load_runs(tmp_path / "structural")
+    for k, r in enumerate(runs):
+        (tmp_path / "structural" / "runs" / f"r{k}").mkdir(parents=True)
+        (tmp_path / "structural" / "runs" / f"r{k}" / "summary.json").write_text(json.dumps(r))
+    assert posture_table(load_runs(tmp_path / "structural"), ["ours", "paper"]) == lines

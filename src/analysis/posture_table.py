@@ -1,0 +1,61 @@
+"""Which target posture holds an experiment's mean up? Final normalized MSE per (series, N, posture).
+
+    python -m src.analysis.posture_table                                     # reports/experiments/structural
+    python -m src.analysis.posture_table --exp-dir reports/experiments/mask_loss --series ours paper
+
+The summary's tables average over the target postures, and one posture that bends in depth (`backward`) can
+hold a mean up while the other four sit near the noise floor. Reads the experiment's run summaries
+(`runs/*/summary.json`, DVC outputs of `evaluate@<exp>`), nominal runs only, trials averaged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+NOMINAL = "nominal"
+
+
+def posture_table(runs: list[dict], series: list[str]) -> list[str]:
+    """Markdown rows, one column per target posture; a posture whose runs all failed reads "failed", one that
+    was not run "–"."""
+    nominal = [r for r in runs if r.get("condition", NOMINAL) == NOMINAL]
+    postures = list(dict.fromkeys(r["posture"] for r in nominal))
+    lines = ["| series | N | " + " | ".join(postures) + " |", "|---|---|" + "---|" * len(postures)]
+    for s in series:
+        cells: dict[tuple[int, str], list[float | None]] = {}
+        for r in nominal:
+            if r["series"] == s:
+                ok = r.get("status") == "finished" and r.get("final_nmse") is not None
+                cells.setdefault((int(r["n_modules"]), r["posture"]), []).append(r["final_nmse"] if ok else None)
+        for n in sorted({n for n, _ in cells}):
+            row = []
+            for posture in postures:
+                got = [v for v in cells.get((n, posture), []) if v is not None]
+                row.append(f"{np.mean(got):.2f}" if got else ("failed" if (n, posture) in cells else "–"))
+            lines.append(f"| {s} | {n} | " + " | ".join(row) + " |")
+    return lines
+
+
+def load_runs(exp_dir: Path) -> list[dict]:
+    paths = sorted((exp_dir / "runs").glob("*/summary.json"))
+    if not paths:
+        raise FileNotFoundError(f"{exp_dir / 'runs'}: no run summaries (run `dvc repro evaluate@{exp_dir.name}`)")
+    return [json.loads(p.read_text()) for p in paths]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--exp-dir", type=Path, default=Path("reports/experiments/structural"))
+    ap.add_argument("--series", nargs="*", default=None, help="variants to show (default: every one that ran)")
+    args = ap.parse_args(argv)
+    runs = load_runs(args.exp_dir)
+    series = args.series or list(dict.fromkeys(r["series"] for r in runs))
+    print("\n".join(posture_table(runs, series)))
+
+
+if __name__ == "__main__":
+    main()
