@@ -147,4 +147,7 @@ def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
     for k, r in enumerate(runs):
         (tmp_path / "structural" / "runs" / f"r{k}").mkdir(parents=True)
         (tmp_path / "structural" / "runs" / f"r{k}" / "summary.json").write_text(json.dumps(r))
+    with pytest.raises(FileNotFoundError, match="no metrics.json"):
+        load_runs(tmp_path / "structural")
+    (tmp_path / "structural" / "metrics.json").write_text("{}")
     assert posture_table(load_runs(tmp_path / "structural"), ["ours", "paper"]) == lines

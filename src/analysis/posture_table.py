@@ -11,7 +11,6 @@ hold a mean up while the other four sit near the noise floor. Reads the experime
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -41,10 +40,13 @@ def posture_table(runs: list[dict], series: list[str]) -> list[str]:
 
 
 def load_runs(exp_dir: Path) -> list[dict]:
-    paths = sorted((exp_dir / "runs").glob("*/summary.json"))
-    if not paths:
-        raise FileNotFoundError(f"{exp_dir / 'runs'}: no run summaries (run `dvc repro evaluate@{exp_dir.name}`)")
-    return [json.loads(p.read_text()) for p in paths]
+    from src.experiments.summary import load_experiment
+
+    exp = load_experiment(exp_dir.parent, exp_dir.name)
+    if exp is None or not exp["runs"]:
+        raise FileNotFoundError(f"{exp_dir}: no metrics.json or run summaries "
+                                f"(run `dvc repro evaluate@{exp_dir.name}`)")
+    return exp["runs"]
 
 
 def main(argv: list[str] | None = None) -> None:
