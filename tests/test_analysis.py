@@ -128,7 +128,8 @@ def test_a_module_is_found_only_by_a_detection_of_its_own():
 
 
 def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
-    from src.analysis.posture_table import load_runs, posture_table
+    from src.analysis.posture_table import load_runs
+    from src.experiments.summary import posture_table
 
     def run(n: int, posture: str, nmse: float | None, trial: int = 0, status: str = "finished",
             condition: str = "nominal", series: str = "ours") -> dict:

@@ -5,7 +5,8 @@
 
 The summary's tables average over the target postures, and one posture that bends in depth (`backward`) can
 hold a mean up while the other four sit near the noise floor. Reads the experiment's run summaries
-(`runs/*/summary.json`, DVC outputs of `evaluate@<exp>`), nominal runs only, trials averaged.
+(`runs/*/summary.json`, DVC outputs of `evaluate@<exp>`), nominal runs only, trials averaged; `report` puts the
+structural one in reports/summary.md.
 """
 
 from __future__ import annotations
@@ -13,35 +14,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
-NOMINAL = "nominal"
-
-
-def posture_table(runs: list[dict], series: list[str]) -> list[str]:
-    """Markdown rows, one column per target posture; a posture whose runs all failed reads "failed", one that
-    was not run "–"."""
-    nominal = [r for r in runs if r.get("condition", NOMINAL) == NOMINAL]
-    postures = list(dict.fromkeys(r["posture"] for r in nominal))
-    lines = ["| series | N | " + " | ".join(postures) + " |", "|---|---|" + "---|" * len(postures)]
-    for s in series:
-        cells: dict[tuple[int, str], list[float | None]] = {}
-        for r in nominal:
-            if r["series"] == s:
-                ok = r.get("status") == "finished" and r.get("final_nmse") is not None
-                cells.setdefault((int(r["n_modules"]), r["posture"]), []).append(r["final_nmse"] if ok else None)
-        for n in sorted({n for n, _ in cells}):
-            row = []
-            for posture in postures:
-                got = [v for v in cells.get((n, posture), []) if v is not None]
-                row.append(f"{np.mean(got):.2f}" if got else ("failed" if (n, posture) in cells else "–"))
-            lines.append(f"| {s} | {n} | " + " | ".join(row) + " |")
-    return lines
+from src.experiments.summary import load_experiment, posture_table
 
 
 def load_runs(exp_dir: Path) -> list[dict]:
-    from src.experiments.summary import load_experiment
-
     exp = load_experiment(exp_dir.parent, exp_dir.name)
     if exp is None or not exp["runs"]:
         raise FileNotFoundError(f"{exp_dir}: no metrics.json or run summaries "

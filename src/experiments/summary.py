@@ -408,6 +408,28 @@ def breakdown_table(exp: dict, series: list[str]) -> list[str]:
     return lines
 
 
+def posture_table(runs: list[dict], series: list[str], postures: list[str] | None = None) -> list[str]:
+    """Final normalized MSE per (series, N, target posture), nominal runs, trials averaged: one posture that
+    bends in depth can hold a mean up. A posture whose runs all failed reads "failed", one not run "–".
+    Columns in the order of `postures` (the experiment's), else as the runs first name them."""
+    nominal = [r for r in runs if r.get("condition", "nominal") == "nominal"]
+    postures = postures or list(dict.fromkeys(r["posture"] for r in nominal))
+    lines = ["| series | N | " + " | ".join(postures) + " |", "|---|---|" + "---|" * len(postures)]
+    for s in series:
+        cells: dict[tuple[int, str], list[float | None]] = {}
+        for r in nominal:
+            if r["series"] == s:
+                ok = r.get("status") == "finished" and r.get("final_nmse") is not None
+                cells.setdefault((int(r["n_modules"]), r["posture"]), []).append(r["final_nmse"] if ok else None)
+        for n in sorted({n for n, _ in cells}):
+            row = []
+            for posture in postures:
+                got = [v for v in cells.get((n, posture), []) if v is not None]
+                row.append(f"{np.mean(got):.2f}" if got else ("failed" if (n, posture) in cells else "–"))
+            lines.append(f"| {s} | {n} | " + " | ".join(row) + " |")
+    return lines
+
+
 def _capture_minutes(summary: dict, name: str) -> str:
     """The capture time of one set; a resumed capture is extrapolated from the samples it took."""
     counts, seconds = summary.get(name, {}), float(summary[f"{name}_s"])
@@ -505,7 +527,8 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
                                     reference_label="paper, N=5 final") if curves else None
             lines.extend([figure_link(fig, md_dir, f"structural curves, {v}"), ""])
         lines.extend([*per_n_table(exp, variants), "", "Per-module breakdown (final step, mean over postures):", "",
-                      *breakdown_table(exp, variants), ""])
+                      *breakdown_table(exp, variants), "", "Final normalized MSE by target posture (trials averaged):",
+                      "", *posture_table(exp["runs"], variants, exp["metrics"].get("postures")), ""])
         for v in variants:
             grid = overlay_figure(figures / f"structural_overlays_{v}.png", exp,
                                   [(f"N={n}", lambda r, n=n, v=v: r["series"] == v and r["n_modules"] == n)
