@@ -73,7 +73,7 @@ module_segmenter: &module_segmenter
   anchor_ratios: [0.5, 1.0, 2.0]   # height / width
   max_detections: 10
   score_thresh: 0.5        # detections kept by the module extractor
-  iterations: 200
+  iterations: 1000         # 200 (2 epochs) left val bbox / segm AP at 0.86 / 0.93; 1000: 0.97 / 0.98
   warmup: 30
   batch_size: 2
   lr: 0.001
@@ -114,7 +114,7 @@ actuator_segmenter:
   anchor_ratios: [2.0, 4.0, 8.0]   # muscles are tall
   max_detections: 10
   actuator_masks: {score_thresh: 0.5, min_area_px: 20}
-  iterations: 300
+  iterations: 1000         # 300: loss still falling at the end; val segm AP 0.85 at 300, 0.86 at 1000
   warmup: 30
   batch_size: 4
   lr: 0.001
