@@ -65,8 +65,11 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     assert len(set(first.values())) == 4  # each condition shows the robot differently at the same voltages
     floors = {s: by_n["2"]["condition_floor_nmse_mean"] for s, by_n in pert["results"].items()}
     assert all(v is None for s, v in floors.items() if ":" not in s)  # nominal: the noise floor is the floor
-    # the target's own voltages under a condition: the lit-down, cluttered or transformed image is not the target
-    assert all(v > 10 * pert["results"][s]["2"]["noise_floor_nmse_mean"] for s, v in floors.items() if ":" in s)
+    noise = {s: by_n["2"]["noise_floor_nmse_mean"] for s, by_n in pert["results"].items()}
+    # the target's own voltages under a condition: the lit-down or cluttered image is not the target
+    assert all(v > 10 * noise[s] for s, v in floors.items() if s.endswith((":lighting", ":obstacle")))
+    # the transformed one is, scored against the target transformed alike: noise and resampling are left
+    assert all(v < 3 * noise[s] for s, v in floors.items() if s.endswith(":affine"))
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
     filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
     assert filled == {"with_reconstruction": 2, "without_reconstruction": 0,  # one channel per module, N = 2
@@ -331,6 +334,17 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
         native = sim.step(volts)
     assert np.abs(soft.image.astype(int) - native.image).mean() < 0.5
     assert (soft.labels == native.labels).mean() > 0.999
+
+
+def test_a_conditions_feedback_affine_is_found_on_every_rig_kind(clean_cfg):
+    from src.experiments.runner import condition_feedback_affine
+
+    affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
+    warped = {"scene": {"feedback_affine": affine}}
+    assert clean_cfg["kind"] == "sim" and condition_feedback_affine(clean_cfg, warped) == affine
+    assert condition_feedback_affine(clean_cfg, {"scene": {"light_gain": 0.9}}) is None
+    assert condition_feedback_affine({"kind": "emulated", "sim": clean_cfg}, warped) == affine  # the sim's camera
+    assert condition_feedback_affine({**clean_cfg, "kind": "hardware"}, warped) == affine  # warped in software
 
 
 def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_module():

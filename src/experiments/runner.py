@@ -123,6 +123,27 @@ def condition_rig_config(rig_cfg: dict, condition: dict) -> tuple[dict, dict | N
     return rig_cfg, (changes.get("scene") or {}).get("feedback_affine")
 
 
+def condition_feedback_affine(rig_cfg: dict, condition: dict) -> dict | None:
+    """The affine that `condition` applies to the feedback image (in the sim's camera or in software), or None."""
+    cfg, software = condition_rig_config(rig_cfg, condition)
+    scene = (cfg["sim"] if cfg["kind"] == "emulated" else cfg).get("scene") or {}
+    return software or scene.get("feedback_affine")
+
+
+def warp_frame(frame: Frame, affine: dict) -> Frame:
+    """`frame` as a camera under the feedback affine shows it (image and, when present, labels)."""
+    import cv2
+
+    from src.rig.sim import feedback_affine_matrix
+
+    h, w = frame.image.shape[:2]
+    mat = feedback_affine_matrix(affine, w, h)
+    image = cv2.warpAffine(frame.image, mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    labels = None if frame.labels is None else cv2.warpAffine(
+        frame.labels, mat, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return dataclasses.replace(frame, image=image, labels=labels)
+
+
 class WarpedFeedback(Rig):
     """The feedback-affine perturbation in software, for a camera that cannot do it (rig=hardware)."""
 
@@ -137,17 +158,7 @@ class WarpedFeedback(Rig):
         self.inner.settle()
 
     def capture(self) -> Frame:
-        import cv2
-
-        from src.rig.sim import feedback_affine_matrix
-
-        frame = self.inner.capture()
-        h, w = frame.image.shape[:2]
-        mat = feedback_affine_matrix(self.affine, w, h)
-        image = cv2.warpAffine(frame.image, mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        labels = None if frame.labels is None else cv2.warpAffine(
-            frame.labels, mat, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return dataclasses.replace(frame, image=image, labels=labels)
+        return warp_frame(self.inner.capture(), self.affine)
 
     def reseed(self, seed: int | list[int]) -> None:
         self.inner.reseed(seed)
@@ -274,7 +285,11 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
 
     `seen` caches target observations per (perception, target): each target image is perceived once.
     """
-    recorder = RunRecorder(spec, target, outputs)
+    # the robot's shape is scored in the image the run's camera delivers: under a feedback affine the controller
+    # still gets the nominal target (the paper's set-up), and the metric compares the target transformed alike
+    affine = condition_feedback_affine(cfg["rig"], cfg["exp"]["conditions"][spec.condition] or {})
+    scored = target if affine is None else dataclasses.replace(target, frame=warp_frame(target.frame, affine))
+    recorder = RunRecorder(spec, scored, outputs)
     t0 = time.perf_counter()
     rig.vent()
     rig.reseed(seed)
@@ -290,7 +305,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         if spec.condition != NOMINAL and target.volts is not None:
             # the light, the object in view or the load change the image at the target pose itself, and an
             # image metric cannot go below that: measure it with the target's own voltages, after the run
-            condition_mse = M.image_mse(target.frame.image, rig.step(target.volts).image)
+            condition_mse = M.image_mse(scored.frame.image, rig.step(target.volts).image)
     except (ModuleCountError, TargetError, MissingViewError) as e:
         status, error = "failed", str(e)
         log.error("run %s failed: %s", spec.run_id, e)
@@ -301,7 +316,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
     finally:
         vent_quietly(rig)
     if recorder.last_frame is not None:
-        outputs.write_overlay(spec.run_id, "final", target.frame, recorder.last_frame)
+        outputs.write_overlay(spec.run_id, "final", scored.frame, recorder.last_frame)
     summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse)
     outputs.write_run_summary(spec.run_id, summary)
     return summary, recorder.rows

@@ -386,8 +386,7 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
             if two is not None:  # the side view: does it read what the condition does in depth?
                 shape += f"; ours_2view {two[0]:.0f} vs {two[1]:.0f} mm ({two[2]})"
             floor = None if rc is None else rc.get("condition_floor_nmse_mean")
-            why = ("the target image is not warped, so image MSE cannot reach nominal" if cond == "affine" else
-                   f"under {cond} the target's own voltages already give NMSE {fmt(floor)}")
+            why = f"under {cond} the target's own voltages already give NMSE {fmt(floor)}"
             rows.append(f"| {cond}, shape: final tip error (N={n}, postures both finished) | {shape} | "
                         f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal ({why}) | "
                         f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
@@ -563,11 +562,11 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
         lines.extend([figure_link(fig, md_dir, "perturbation curves"), "",
                       *per_n_table(exp, series, condition_floor=True), "",
-                      "Targets are captured in the nominal scene. Under `affine` the controller sees the transformed "
-                      "feedback image while the target is not transformed, so image MSE and IoU cannot reach the "
-                      "nominal level even at the target shape; the tip and backbone errors (world mm) are the "
-                      "measure of the shape there. The condition floor is the normalized MSE of the target's own "
-                      "voltages under the condition: what the light, the object or the transform alone add.", "",
+                      "Targets are captured in the nominal scene and given to the controller as they are. Under "
+                      "`affine` the controller sees the transformed feedback image, and the image metric (MSE, IoU) "
+                      "compares it with the target transformed alike: the robot's shape, scored in one image frame. "
+                      "The condition floor is the normalized MSE of the target's own voltages under the condition: "
+                      "what the light, the object or the transform's resampling alone add.", "",
                       figure_link(grid, md_dir, "perturbation overlays")])
 
     def payload(exp: dict) -> None:
