@@ -192,7 +192,8 @@ controller_paper_noaug:    # the ablation: same network and budget, no augmentat
 controller_ours: &controller_ours  # same network; canonical frames, near pairs, delta prediction
   <<: *controller_paper
   variant: ours
-  iterations: 1200         # not 5000: longer fits single-module crops better and chains worse (issue 7 pilots)
+  iterations: 5000         # with the null step and turned targets, longer fits no longer cost the chains what they
+                           # did; N = 1 0.067 -> 0.043 (docs/decisions.md, "`ours`: 5000 iterations again")
   pairs: near+random
   near_fraction: 0.5       # half the pairs: partner within near_radius_v of the anchor on every muscle
   near_radius_v: 1.0
@@ -203,6 +204,7 @@ controller_ours: &controller_ours  # same network; canonical frames, near pairs,
 controller_ours_2view:     # ours with the side view's silhouettes (11 input channels)
   <<: *controller_ours
   variant: ours_2view
+  iterations: 1200         # as piloted with the side view (docs/decisions.md); 5000 not tried for it
   gain: 1.0                # its targets are not turned: the full step (checked stable in the sim)
 
 reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set
