@@ -66,10 +66,12 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     floors = {s: by_n["2"]["condition_floor_nmse_mean"] for s, by_n in pert["results"].items()}
     assert all(v is None for s, v in floors.items() if ":" not in s)  # nominal: the noise floor is the floor
     noise = {s: by_n["2"]["noise_floor_nmse_mean"] for s, by_n in pert["results"].items()}
-    # the target's own voltages under a condition: the lit-down or cluttered image is not the target
-    assert all(v > 10 * noise[s] for s, v in floors.items() if s.endswith((":lighting", ":obstacle")))
-    # the transformed one is, scored against the target transformed alike: noise and resampling are left
-    assert all(v < 3 * noise[s] for s, v in floors.items() if s.endswith(":affine"))
+    scene = {s: by_n["2"]["scene_change_nmse_mean"] for s, by_n in pert["results"].items()}
+    # every perturbation changes the scene only: scored against the target captured again under it, the target's
+    # own voltages leave noise (and the transform's resampling), while against the nominal target they would not
+    assert all(v < 3 * noise[s] for s, v in floors.items() if ":" in s)
+    assert all(v > 10 * noise[s] for s, v in scene.items() if ":" in s)
+    assert all(v is None for s, v in scene.items() if ":" not in s)
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
     filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
     assert filled == {"with_reconstruction": 2, "without_reconstruction": 0,  # one channel per module, N = 2
@@ -334,6 +336,30 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
         native = sim.step(volts)
     assert np.abs(soft.image.astype(int) - native.image).mean() < 0.5
     assert (soft.labels == native.labels).mean() > 0.999
+
+
+def test_scene_only_conditions_are_scored_against_the_target_seen_under_them(clean_cfg):
+    from src.config import deep_merge
+    from src.experiments.runner import scored_target
+    from src.experiments.targets import Target, capture_target
+
+    affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
+    volts = np.array([[0, 2, 4], [3, 0, 1]], float)
+    with SimRig(clean_cfg, 2) as nominal_rig:
+        target = capture_target(nominal_rig, "p", volts, [0])
+    load = {"physics": {"payload_kg": 0.5}}
+    assert scored_target(None, clean_cfg, load, target, [1]) is target  # a load: the nominal shape is the goal
+    assert scored_target(None, clean_cfg, {}, target, [1]) is target
+    dim = {"scene": {"light_gain": 0.9}}
+    with SimRig(deep_merge(clean_cfg, dim), 2) as dim_rig:
+        seen = scored_target(dim_rig, clean_cfg, dim, target, [1])
+    assert seen.posture == "p" and np.array_equal(seen.volts, volts) and seen.noise_mse is not None
+    assert seen.frame.image.mean() < 0.95 * target.frame.image.mean()  # the same pose, captured in the dimmer scene
+    picture = Target("custom", 2, target.frame, None, None)  # an image target has no pose to capture again
+    assert scored_target(None, clean_cfg, dim, picture, [1]) is picture
+    warped = scored_target(None, clean_cfg, {"scene": {"feedback_affine": affine}}, picture, [1])
+    assert warped.frame.image.shape == picture.frame.image.shape
+    assert not np.array_equal(warped.frame.image, picture.frame.image)
 
 
 def test_a_conditions_feedback_affine_is_found_on_every_rig_kind(clean_cfg):

@@ -118,6 +118,7 @@ def aggregate(runs: list[dict]) -> dict:
             "steps_to_90pct": steps_to_fraction(mean_curve, 0.9),  # on the mean curve, as plotted
             "noise_floor_nmse_mean": _r(mean_std([r["noise_floor_nmse"] for r in rs])[0]),
             "condition_floor_nmse_mean": _r(mean_std([r.get("condition_floor_nmse") for r in rs])[0]),
+            "scene_change_nmse_mean": _r(mean_std([r.get("scene_change_nmse") for r in rs])[0]),
             "initial_mse_mean": _r(mean_std([r["initial_mse"] for r in rs])[0], 2),
             "runs": len(rs),
         }

@@ -4,7 +4,10 @@ For each module count N: the robot goes to each target posture (hidden voltages,
 the target image is captured, twice for the noise floor. Then for each condition (nominal, dimmer
 light, payload, ...), posture, trial and controller variant: vent, start from `initial_volts`, run
 `steps` control steps; under a condition other than nominal the target's own voltages are then captured
-once more, for the image metric's floor under that condition (`condition_floor_nmse`). One run = one
+once more, for the image metric's floor under that condition (`condition_floor_nmse`). The controller
+always gets the nominal target; a condition that changes only the scene (light, an object in view, a
+transform of the feedback image) is scored against the target pose captured again under it, so the metric
+measures the shape and not the scene (`scored_target`). One run = one
 (variant, condition, N, posture, trial). Its steps go to disk as
 they are produced, then its summary, then MLflow (a child of the experiment's run). A run that ends
 on a module-count mismatch or an unusable target is recorded as failed and the experiment goes on;
@@ -128,6 +131,11 @@ def condition_feedback_affine(rig_cfg: dict, condition: dict) -> dict | None:
     cfg, software = condition_rig_config(rig_cfg, condition)
     scene = (cfg["sim"] if cfg["kind"] == "emulated" else cfg).get("scene") or {}
     return software or scene.get("feedback_affine")
+
+
+def scene_only(condition: dict) -> bool:
+    """Whether `condition` changes only what the camera sees (not the robot): then the target shape is unchanged."""
+    return bool(condition.get("scene")) and not condition.get("physics")
 
 
 def warp_frame(frame: Frame, affine: dict) -> Frame:
@@ -254,9 +262,10 @@ class RunRecorder:
         self.last_frame = f
 
     def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0,
-                condition_mse: float | None = None) -> dict:
-        """`condition_mse`: the image MSE between the target and the target's own voltages under the run's
-        condition (a perturbed scene or load), the lowest the image metric can go there."""
+                condition_mse: float | None = None, scene_mse: float | None = None) -> dict:
+        """`condition_mse`: the image MSE between the scored target and the target's own voltages under the run's
+        condition (a perturbed scene or load), the lowest the image metric can go there. `scene_mse`: the image
+        MSE between the nominal target and the scored one, what the scene alone would add against the former."""
         rows = self.rows
         last = rows[-1] if rows else {}
         compute = [r["compute_ms"] for r in rows[1:] if r["compute_ms"] != "" and not r["skipped"]]
@@ -273,22 +282,39 @@ class RunRecorder:
             "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
             "condition_floor_nmse": _num(condition_mse / self.first_mse
                                          if condition_mse is not None and self.first_mse else None, 5),
+            "scene_change_nmse": _num(scene_mse / self.first_mse if scene_mse is not None and self.first_mse
+                                      else None, 5),
             "nmse_curve": [r["nmse"] for r in rows], "final_volts": last.get("volts", ""),
             "target_volts": _fmt(self.target.volts), "probe_captures": probe_captures,
             "compute_ms_mean": _num(float(np.mean(compute)) if compute else None, 1), "wall_s": round(wall_s, 2),
         }
 
 
+def scored_target(rig: Rig, rig_cfg: dict, condition: dict, target: Target, seed: list[int]) -> Target:
+    """What the runs under `condition` are scored against; the controller still gets `target` (the paper's set-up).
+
+    Under a scene-only condition the metric compares the target pose as the run's camera shows it: captured again
+    there (twice, for its noise floor), or for a target given as an image, which has no pose to go back to,
+    transformed by the condition's feedback affine. Otherwise (nominal, a load) the shape to reach is the
+    nominal target itself.
+    """
+    if not scene_only(condition):
+        return target
+    if target.volts is not None:
+        return capture_target(rig, target.posture, target.volts, seed)
+    affine = condition_feedback_affine(rig_cfg, condition)
+    return target if affine is None else dataclasses.replace(target, frame=warp_frame(target.frame, affine))
+
+
 def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig: Rig, cfg: dict,
-                outputs: ExperimentOutputs, seed: list[int], seen: dict | None = None) -> tuple[dict, list[dict]]:
+                outputs: ExperimentOutputs, seed: list[int], seen: dict | None = None,
+                scored: Target | None = None) -> tuple[dict, list[dict]]:
     """One run; returns its summary and step rows. Failures of the run itself are recorded, not raised.
 
     `seen` caches target observations per (perception, target): each target image is perceived once.
+    `scored`: the target the metric compares with (`scored_target`); by default `target`.
     """
-    # the robot's shape is scored in the image the run's camera delivers: under a feedback affine the controller
-    # still gets the nominal target (the paper's set-up), and the metric compares the target transformed alike
-    affine = condition_feedback_affine(cfg["rig"], cfg["exp"]["conditions"][spec.condition] or {})
-    scored = target if affine is None else dataclasses.replace(target, frame=warp_frame(target.frame, affine))
+    scored = scored or target
     recorder = RunRecorder(spec, scored, outputs)
     t0 = time.perf_counter()
     rig.vent()
@@ -303,8 +329,8 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
         probes = episode.probe_captures
         if spec.condition != NOMINAL and target.volts is not None:
-            # the light, the object in view or the load change the image at the target pose itself, and an
-            # image metric cannot go below that: measure it with the target's own voltages, after the run
+            # a load changes the shape at the target's own voltages, and an image metric cannot go below that;
+            # under a scene-only condition this is the noise floor there: measured after the run
             condition_mse = M.image_mse(scored.frame.image, rig.step(target.volts).image)
     except (ModuleCountError, TargetError, MissingViewError) as e:
         status, error = "failed", str(e)
@@ -317,7 +343,8 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         vent_quietly(rig)
     if recorder.last_frame is not None:
         outputs.write_overlay(spec.run_id, "final", scored.frame, recorder.last_frame)
-    summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse)
+    scene_mse = None if scored is target else M.image_mse(target.frame.image, scored.frame.image)
+    summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse, scene_mse)
     outputs.write_run_summary(spec.run_id, summary)
     return summary, recorder.rows
 
@@ -387,6 +414,7 @@ def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: 
                          for r in rows])
         finals = {k: summary[k] for k in ("final_nmse", "final_tip_error_mm", "final_backbone_error_mm",
                                           "final_iou_mean", "noise_floor_nmse", "condition_floor_nmse",
+                                          "scene_change_nmse",
                                           "initial_mse")}
         run.log_metrics({k: v for k, v in finals.items() if v is not None}, step=summary["steps_done"])
         run_dir = outputs.run_dir(summary["run"])
@@ -486,11 +514,14 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                 for c_index, condition in enumerate(conditions):
                     rig = pool.get(n, condition)
                     for p_index, target in captured:
+                        scored = scored_target(rig, cfg["rig"], exp["conditions"][condition] or {}, target,
+                                               [*target_seed(cfg["seed"], n, p_index), 1 + c_index])
                         for trial in range(trials):
                             for variant, controller in controllers.items():
                                 spec = RunSpec(variant, condition, n, target.posture, trial)
                                 seed = run_seed(cfg["seed"], n, p_index, trial, c_index)
-                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed, seen)
+                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed, seen,
+                                                            scored)
                                 summaries.append(summary)
                                 log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
                                          planned, spec.run_id, rows[0]["nmse"] if rows else "-",

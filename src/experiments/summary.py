@@ -111,14 +111,16 @@ def figure_link(path: Path | None, md_dir: Path, alt: str) -> str:
 
 
 # --- the document --------------------------------------------------------------------------------
-def per_n_table(exp: dict, series: list[str], condition_floor: bool = False) -> list[str]:
+def per_n_table(exp: dict, series: list[str], condition_floor: bool = False, scene_change: bool = False) -> list[str]:
     """`condition_floor`: a column with the image metric's floor under each condition (the target's own voltages
-    under that scene or load)."""
+    under that scene or load). `scene_change`: one with what a scene-only condition alone adds to the image metric
+    against the nominal target (the runs are scored against the target captured under the condition)."""
     ns = sorted({int(n) for s in series for n in exp["metrics"]["results"].get(s, {})})
-    extra = " condition floor (NMSE) |" if condition_floor else ""
+    extra = (" condition floor (NMSE) |" if condition_floor else "") + (
+        " scene alone, against the nominal target (NMSE) |" if scene_change else "")
     lines = ["| series | N | runs | final NMSE (mean ± std) | steps to 90 % | noise floor (NMSE) |" + extra +
              " tip error mm | backbone error mm | silhouette IoU |", "|---|---|---|---|---|---|---|---|---|"
-             + ("---|" if condition_floor else "")]
+             + "---|" * (condition_floor + scene_change)]
     for s in series:
         for n in ns:
             r = result(exp, s, n)
@@ -126,6 +128,7 @@ def per_n_table(exp: dict, series: list[str], condition_floor: bool = False) -> 
                 continue
             to90 = "–" if r["steps_to_90pct"] is None else r["steps_to_90pct"]
             floor = f" {fmt(r.get('condition_floor_nmse_mean'), 3)} |" if condition_floor else ""
+            floor += f" {fmt(r.get('scene_change_nmse_mean'), 3)} |" if scene_change else ""
             lines.append(f"| {s} | {n} | {r['runs']} | {pm(r)} | {to90} | "
                          f"{fmt(r['noise_floor_nmse_mean'], 3)} |{floor} {pm(r, 'final_tip_error_mm', 1)} | "
                          f"{fmt(r['final_backbone_error_mm_mean'], 1)} | {fmt(r['final_iou_mean'], 3)} |")
@@ -378,15 +381,18 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
                 rc["final_nmse_mean"] <= 1.5 * nominal["final_nmse_mean"]
             rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal | "
                         f"{verdict(ok)} |")
-            # the condition changes the image at the target shape itself (the light, the load, the warp), so the
-            # image metric has a floor above nominal's; the shape in world mm is judged beside it
+            # a load changes the shape at the target's voltages, so the image metric has a floor above nominal's;
+            # the shape in world mm is judged beside it, for every condition
             ot, pt = (paired_tip_errors(exp, f"{v}:{cond}", v, n) for v in (OURS, PAPER))
             shape = "–" if ot is None else f"{ot[0]:.0f} vs {ot[1]:.0f} mm nominal ({ot[2]} postures)"
             two = paired_tip_errors(exp, f"{OURS_2VIEW}:{cond}", OURS_2VIEW, n)
             if two is not None:  # the side view: does it read what the condition does in depth?
                 shape += f"; ours_2view {two[0]:.0f} vs {two[1]:.0f} mm ({two[2]})"
             floor = None if rc is None else rc.get("condition_floor_nmse_mean")
-            why = f"under {cond} the target's own voltages already give NMSE {fmt(floor)}"
+            scene = None if rc is None else rc.get("scene_change_nmse_mean")
+            why = f"under {cond} the target's own voltages already give NMSE {fmt(floor)}" if scene is None else \
+                f"scored against the target captured under {cond}; against the nominal one the scene alone adds " \
+                f"NMSE {fmt(scene)}"
             rows.append(f"| {cond}, shape: final tip error (N={n}, postures both finished) | {shape} | "
                         f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal ({why}) | "
                         f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
@@ -561,12 +567,13 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
                               [(c, lambda r, c=c: r["condition"] == c) for c in conds])
         series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
         lines.extend([figure_link(fig, md_dir, "perturbation curves"), "",
-                      *per_n_table(exp, series, condition_floor=True), "",
-                      "Targets are captured in the nominal scene and given to the controller as they are. Under "
-                      "`affine` the controller sees the transformed feedback image, and the image metric (MSE, IoU) "
-                      "compares it with the target transformed alike: the robot's shape, scored in one image frame. "
-                      "The condition floor is the normalized MSE of the target's own voltages under the condition: "
-                      "what the light, the object or the transform's resampling alone add.", "",
+                      *per_n_table(exp, series, condition_floor=True, scene_change=True), "",
+                      "Targets are captured in the nominal scene and given to the controller as they are. The "
+                      "image metric (MSE, IoU) compares each step with the target pose captured again under the "
+                      "run's condition (dimmer, with the object in view, transformed), so it scores the robot's "
+                      "shape in one scene. The condition floor is the normalized MSE of the target's own voltages "
+                      "against that capture (noise and resampling); the next column is what the scene alone adds "
+                      "against the nominal target, the floor of the image metric had it been kept.", "",
                       figure_link(grid, md_dir, "perturbation overlays")])
 
     def payload(exp: dict) -> None:
