@@ -101,6 +101,8 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
                  "payload_nmse", "mask_loss_nmse", "baseline_final"):
         assert f"(figures/{name}.png)" in text and (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000
     assert "N=2: no 5-module runs" in text  # the smoke profile says so instead of claiming the 5-module figure
+    assert "≤ 1.5× nominal (against the target captured under lighting; the scene alone adds" in text
+    assert "(under payload the target's own voltages already give NMSE" in text  # a load: the nominal target
     assert "× the network's step toward the current masks themselves (the null step)" in text  # from its config.yaml
 
 

@@ -379,7 +379,10 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
             pc = result(exp, f"{PAPER}:{cond}", n) if n else None
             ok = None if rc is None or nominal is None else \
                 rc["final_nmse_mean"] <= 1.5 * nominal["final_nmse_mean"]
-            rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal | "
+            scene = None if rc is None else rc.get("scene_change_nmse_mean")
+            scored = "" if scene is None else (f" (against the target captured under {cond}; the scene alone adds "
+                                               f"{fmt(scene)} against the nominal one)")
+            rows.append(f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ 1.5× nominal{scored} | "
                         f"{verdict(ok)} |")
             # a load changes the shape at the target's voltages, so the image metric has a floor above nominal's;
             # the shape in world mm is judged beside it, for every condition
@@ -389,12 +392,10 @@ def ours_rows(exps: dict[str, dict | None]) -> list[str]:
             if two is not None:  # the side view: does it read what the condition does in depth?
                 shape += f"; ours_2view {two[0]:.0f} vs {two[1]:.0f} mm ({two[2]})"
             floor = None if rc is None else rc.get("condition_floor_nmse_mean")
-            scene = None if rc is None else rc.get("scene_change_nmse_mean")
-            why = f"under {cond} the target's own voltages already give NMSE {fmt(floor)}" if scene is None else \
-                f"scored against the target captured under {cond}; against the nominal one the scene alone adds " \
-                f"NMSE {fmt(scene)}"
+            why = "" if scene is not None else \
+                f" (under {cond} the target's own voltages already give NMSE {fmt(floor)})"
             rows.append(f"| {cond}, shape: final tip error (N={n}, postures both finished) | {shape} | "
-                        f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal ({why}) | "
+                        f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ 1.5× nominal{why} | "
                         f"{verdict(None if ot is None else ot[0] <= 1.5 * ot[1])} |")
     return rows
 
