@@ -227,13 +227,14 @@ class RunRecorder:
         self.steps_csv = outputs.run_steps(spec.run_id)
         self.rows: list[dict] = []
         self.first_mse: float | None = None
+        self.first_frame: Frame | None = None
         self.last_frame: Frame | None = None
 
     def __call__(self, rec: StepRecord) -> None:
         t, f, res = self.target.frame, rec.frame, rec.result
         mse = M.image_mse(t.image, f.image)
         if rec.step == 0:
-            self.first_mse = mse
+            self.first_mse, self.first_frame = mse, f
             self.outputs.write_overlay(self.spec.run_id, "first", t, f)
         backbone = tip = tip_plane = tip_depth = None
         if t.backbone_mm is not None and f.backbone_mm is not None:
@@ -262,10 +263,10 @@ class RunRecorder:
         self.last_frame = f
 
     def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0,
-                condition_mse: float | None = None, scene_mse: float | None = None) -> dict:
+                condition_mse: float | None = None, scene_nmse: float | None = None) -> dict:
         """`condition_mse`: the image MSE between the scored target and the target's own voltages under the run's
-        condition (a perturbed scene or load), the lowest the image metric can go there. `scene_mse`: the image
-        MSE between the nominal target and the scored one, what the scene alone would add against the former."""
+        condition (a perturbed scene or load), the lowest the image metric can go there. `scene_nmse`: the scored
+        target's normalized MSE against the nominal one, the floor of an image metric kept against the latter."""
         rows = self.rows
         last = rows[-1] if rows else {}
         compute = [r["compute_ms"] for r in rows[1:] if r["compute_ms"] != "" and not r["skipped"]]
@@ -282,8 +283,7 @@ class RunRecorder:
             "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
             "condition_floor_nmse": _num(condition_mse / self.first_mse
                                          if condition_mse is not None and self.first_mse else None, 5),
-            "scene_change_nmse": _num(scene_mse / self.first_mse if scene_mse is not None and self.first_mse
-                                      else None, 5),
+            "scene_change_nmse": _num(scene_nmse, 5),
             "nmse_curve": [r["nmse"] for r in rows], "final_volts": last.get("volts", ""),
             "target_volts": _fmt(self.target.volts), "probe_captures": probe_captures,
             "compute_ms_mean": _num(float(np.mean(compute)) if compute else None, 1), "wall_s": round(wall_s, 2),
@@ -343,8 +343,11 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         vent_quietly(rig)
     if recorder.last_frame is not None:
         outputs.write_overlay(spec.run_id, "final", scored.frame, recorder.last_frame)
-    scene_mse = None if scored is target else M.image_mse(target.frame.image, scored.frame.image)
-    summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse, scene_mse)
+    scene_nmse = None
+    if scored is not target and recorder.first_frame is not None:  # both over the first step's MSE to the nominal
+        first = M.image_mse(target.frame.image, recorder.first_frame.image)
+        scene_nmse = M.image_mse(target.frame.image, scored.frame.image) / first if first else None
+    summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse, scene_nmse)
     outputs.write_run_summary(spec.run_id, summary)
     return summary, recorder.rows
 
