@@ -3,11 +3,11 @@
 For each module count N: the robot goes to each target posture (hidden voltages, nominal scene) and
 the target image is captured, twice for the noise floor. Then for each condition (nominal, dimmer
 light, payload, ...), posture, trial and controller variant: vent, start from `initial_volts`, run
-`steps` control steps; under a condition other than nominal the target's own voltages are then captured
-once more, for the image metric's floor under that condition (`condition_floor_nmse`). The controller
-always gets the nominal target; a condition that changes only the scene (light, an object in view, a
-transform of the feedback image) is scored against the target pose captured again under it, so the metric
-measures the shape and not the scene (`scored_target`). One run = one
+`steps` control steps. The controller always gets the nominal target; a condition that changes only the
+scene (light, an object in view, a transform of the feedback image) is scored against the target pose
+captured again (twice) under it, so the metric measures the shape and not the scene (`scored_target`).
+The image metric's floor under a condition (`condition_floor_nmse`) is that capture's noise, or under a
+load the target's own voltages, captured once more after the run. One run = one
 (variant, condition, N, posture, trial). Its steps go to disk as
 they are produced, then its summary, then MLflow (a child of the experiment's run). A run that ends
 on a module-count mismatch or an unusable target is recorded as failed and the experiment goes on;
@@ -328,9 +328,11 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         episode = run_episode(rig, controller, int(cfg["steps"]), initial_volts=float(cfg["initial_volts"]),
                               max_skipped_steps=int(cfg["max_skipped_steps"]), on_step=recorder)
         probes = episode.probe_captures
-        if spec.condition != NOMINAL and target.volts is not None:
-            # a load changes the shape at the target's own voltages, and an image metric cannot go below that;
-            # under a scene-only condition this is the noise floor there: measured after the run
+        if scored is not target:  # captured again under the scene, twice: its floor there is its noise
+            condition_mse = scored.noise_mse
+        elif spec.condition != NOMINAL and target.volts is not None:
+            # a load changes the shape at the target's own voltages, and an image metric cannot go below that:
+            # measure it with the target's own voltages, after the run
             condition_mse = M.image_mse(scored.frame.image, rig.step(target.volts).image)
     except (ModuleCountError, TargetError, MissingViewError) as e:
         status, error = "failed", str(e)

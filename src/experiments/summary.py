@@ -572,8 +572,8 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
                       "Targets are captured in the nominal scene and given to the controller as they are. The "
                       "image metric (MSE, IoU) compares each step with the target pose captured again under the "
                       "run's condition (dimmer, with the object in view, transformed), so it scores the robot's "
-                      "shape in one scene. The condition floor is the normalized MSE of the target's own voltages "
-                      "against that capture (noise and resampling); the next column is what the scene alone adds "
+                      "shape in one scene. The condition floor is the normalized MSE between that capture and its "
+                      "repeat (the noise there); the next column is what the scene alone adds "
                       "against the nominal target, the floor of the image metric had it been kept.", "",
                       figure_link(grid, md_dir, "perturbation overlays")])
 
