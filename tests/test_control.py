@@ -57,6 +57,9 @@ def test_variant_gain_overrides_the_checkpoint(tmp_path, frames):
     np.testing.assert_allclose(ctl.step(frames[1], np.zeros((1, 3))).volts, [[1.0, 1.0, 1.0]], atol=1e-5)
     with pytest.raises(ValueError, match="unknown keys \\['gian'\\]"):
         build_controller("paper", {**variant, "gian": 1}, models_dir=tmp_path, v_max=5.0)
+    without = {k: v for k, v in variant.items() if k != "reconstruct"}
+    with pytest.raises(ValueError, match="controller 'paper': missing keys \\['reconstruct'\\]"):
+        build_controller("paper", without, models_dir=tmp_path, v_max=5.0)
     with pytest.raises(ValueError, match="V_max"):
         build_controller("paper", variant, models_dir=tmp_path, v_max=4.0)
 
@@ -158,6 +161,18 @@ def test_ibvs_baseline_reaches_a_one_module_target(clean_cfg):
     tip0, tip = (np.linalg.norm(f.tip_mm - target.tip_mm) for f in (first, last))
     assert nmse < 0.6 and tip < 0.7 * tip0, (nmse, tip0, tip)
     assert max(float(v.max()) for v in rig.sent) <= 5.0
+
+
+def test_ibvs_probe_stays_inside_the_voltage_range_with_a_large_probe(clean_cfg):
+    ctl = BroydenIBVS(ORACLE, 5.0, gain=0.5, probe_v=3.0, name="ibvs")
+    with RecordingSim(clean_cfg, 1) as rig:
+        ctl.set_target(rig.step([[0, 2, 4]]), 1)
+        start = rig.step([[2.5, 2.5, 2.5]])
+        rig.sent.clear()
+        ctl.prepare(rig, start, np.full((1, 3), 2.5))
+    # neither +3 nor -3 fits around 2.5 V: each muscle is probed by the room it has (+2.5 V), not clipped
+    assert [v.tolist() for v in rig.sent[:-1]] == [[[5.0, 2.5, 2.5]], [[2.5, 5.0, 2.5]], [[2.5, 2.5, 5.0]]]
+    assert np.abs(ctl.jacobian).sum(0).min() > 0
 
 
 def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp_path, clean_cfg):

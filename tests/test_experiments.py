@@ -190,6 +190,12 @@ def test_user_target_image(tiny_models, tmp_path, clean_cfg):
                              "target.voltages=[[1,1,1]]")
     with pytest.raises(ValueError, match="not both"):
         run_experiment(both)
+    write_png(tmp_path / "small.png", frame.image[::2, ::2])
+    before = (tmp_path / "out" / "metrics.json").read_text()
+    small = experiment_config("structural", tiny_models, tmp_path / "out", f"target.image={tmp_path / 'small.png'}")
+    with pytest.raises(TargetError, match=r"small.png: \d+x\d+ px, but rig=sim captures"):
+        run_experiment(small)
+    assert (tmp_path / "out" / "metrics.json").read_text() == before  # a bad input wipes no earlier results
 
 
 def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_path, clean_cfg):
@@ -260,6 +266,9 @@ def test_rig_vents_when_interrupted_mid_experiment(tiny_models, tmp_path, clean_
     assert any(v.any() for v in rig.sent)  # it was pressurized before
     summary = json.loads((tmp_path / "out" / "runs" / "paper_n1_rightward_t0" / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["steps_done"] == 2
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert [f["run"] for f in metrics["failed_runs"]] == ["paper_n1_rightward_t0"]  # the stop is on the record
+    assert metrics["failed_runs"][0]["error"].startswith(error.__name__) and metrics["runs_finished"] == 0
     assert len(list(csv.DictReader((tmp_path / "out" / "steps.csv").open()))) == 3
 
 
@@ -306,10 +315,18 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
     from src.config import deep_merge
     from src.experiments.runner import RigPool, WarpedFeedback
 
-    prompts = []
-    monkeypatch.setattr("builtins.input", lambda text="": prompts.append(text) or "")
+    prompts, vented = [], []
+
+    def operator(text=""):
+        prompts.append(text)
+        vented.append(not opened or not opened[-1].sent or not opened[-1].sent[-1].any())
+        return ""
+
+    monkeypatch.setattr("builtins.input", operator)
     affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
     conditions = {"nominal": {}, "lighting": {"scene": {"light_gain": 0.9}, "instructions": "Dim the light."},
+                  "obstacle": {"scene": {"obstacle": {"pos_mm": [0, 0, -600], "size_mm": [50, 50, 50]}},
+                               "instructions": "Place an object."},
                   "affine": {"scene": {"feedback_affine": affine}, "instructions": None}}
     opened = []
 
@@ -320,14 +337,18 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
 
     pool = RigPool({**clean_cfg, "kind": "hardware"}, conditions, factory)
     try:
-        pool.get(2, "nominal")
-        pool.get(2, "lighting")
+        pool.get(2, "nominal").step([[1, 2, 3]] * 2)
+        pool.get(2, "lighting").step([[1, 2, 3]] * 2)  # left pressurised: the next prompt vents first
+        pool.get(2, "obstacle")
         warped = pool.get(2, "affine")
         pool.get(2, "nominal")
         pool.get(3, "nominal")
         assert len(opened) == 2 and isinstance(warped, WarpedFeedback) and warped.inner is opened[0]
-        assert [p.split(" ", 3)[:3] for p in prompts] == [["Mount", "the", "2-module"], ["[lighting]", "Dim", "the"],
-                                                         ["[nominal]", "Restore", "the"], ["Mount", "the", "3-module"]]
+        # each condition's set-up is undone before the next one's, so none piles on another
+        assert [p.split(" ", 3)[:3] for p in prompts] == [
+            ["Mount", "the", "2-module"], ["[lighting]", "Dim", "the"], ["[obstacle]", "Restore", "the"],
+            ["[affine]", "Restore", "the"], ["[nominal]", "Restore", "the"], ["Mount", "the", "3-module"]]
+        assert "Then: Place an object." in prompts[2] and "Then" not in prompts[3] and all(vented)
         assert not opened[0].sent[-1].any() and opened[0]._renderer is None  # closed (vented) when N changed
     finally:
         pool.close()
@@ -384,3 +405,28 @@ def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_modul
     assert plane == pytest.approx(5.0) and depth == pytest.approx(12.0)
     assert module_volt_errors("1.0;2.0;3.0;0.0;0.0;0.0", "1.0;2.0;4.0;3.0;3.0;3.0") == [0.333, 3.0]  # rounded
     assert module_volt_errors("", "1;2;3") is None
+
+
+def test_noise_streams_of_targets_and_runs_never_coincide():
+    from src.experiments.runner import run_seed, scored_seed, target_seed
+
+    fronts = [target_seed(0, n, p) for n in range(1, 6) for p in range(10)]
+    fronts += [scored_seed(0, n, p, c) for n in range(1, 6) for p in range(10) for c in range(8)]
+    fronts += [run_seed(0, n, p, t, c) for n in range(1, 6) for p in range(10) for t in range(12) for c in range(8)]
+    streams = fronts + [[*f, 1] for f in fronts]  # each camera's side stream (SimRig.reseed)
+    states = {tuple(np.random.SeedSequence(s).generate_state(4)) for s in streams}
+    assert len(states) == len(streams)  # trial 7 once shared the target's streams
+
+
+def test_a_one_camera_rig_leaves_the_two_view_variant_out_unless_it_is_named(tiny_models, tmp_path, clean_cfg,
+                                                                              monkeypatch, caplog):
+    monkeypatch.setattr("builtins.input", lambda text="": "")
+    factory = lambda cfg, n: RecordingSim(clean_cfg, n)  # noqa: E731 (the robot on the frame)
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "rig=hardware")
+    m = run_experiment(cfg, rig_factory=factory)
+    assert m["variants"] == ["ours", "paper"] and m["runs_finished"] == 2 and "ours_2view" in caplog.text
+    named = experiment_config("structural", tiny_models, tmp_path / "named", "rig=hardware",
+                              "variants=[ours,ours_2view]")
+    with pytest.raises(ValueError, match="needs a second camera; rig=hardware has none"):
+        run_experiment(named, rig_factory=factory)
+    assert not (tmp_path / "named").exists()

@@ -67,7 +67,9 @@ class BroydenIBVS(VisualController):
         v0 = np.asarray(volts, float).reshape(-1)
         jac = np.zeros((s0.size, v0.size))
         for j in range(v0.size):
-            dv = self.probe_v if v0[j] + self.probe_v <= self.v_max else -self.probe_v
+            up, down = self.v_max - v0[j], v0[j]  # a probe past 0 or V_max would be clipped, its dv wrong
+            dv = self.probe_v if up >= self.probe_v else -self.probe_v if down >= self.probe_v else \
+                (up if up >= down else -down)
             v = v0.copy()
             v[j] += dv
             probe = self.perception.observe(rig.step(v.reshape(-1, 3)), self.target.n_modules)

@@ -24,6 +24,7 @@ KEYS = {
                 "null_step_weight", "gain_decay_steps"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
+REQUIRED = {"learned": {"kind", "checkpoint", "perception", "reconstruct"}, "ibvs": KEYS["ibvs"]}
 
 
 def learned_perception_choices(params: Path = ROOT / "params.yaml") -> dict:
@@ -59,6 +60,9 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
     if unknown:
         raise ValueError(f"controller {name!r}: unknown keys {sorted(unknown)} for kind {kind} "
                          f"(expected {sorted(KEYS[kind])})")
+    missing = REQUIRED[kind] - set(variant) - ({"perception"} if perception else set())
+    if missing:
+        raise ValueError(f"controller {name!r}: missing keys {sorted(missing)} for kind {kind}")
     models, cache = Path(models_dir), {} if cache is None else cache
     perception_kind = perception or variant["perception"]
     if kind == "learned":

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import re
 import shutil
@@ -115,6 +116,10 @@ class ExperimentOutputs:
         path = self.run_dir(run_id) / "summary.json"
         write_json(path, summary)
         return path
+
+    def read_run_summary(self, run_id: str) -> dict | None:
+        path = self.run_dir(run_id) / "summary.json"
+        return json.loads(path.read_text()) if path.is_file() else None
 
     def write_curves(self, curves: dict[tuple[str, int], dict]) -> list[Path]:
         paths = []

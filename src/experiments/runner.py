@@ -42,6 +42,7 @@ from src.tracking import Run, mlflow_run
 log = logging.getLogger("experiment")
 
 NOMINAL = "nominal"
+RESTORE_NOMINAL = "Restore the nominal set-up (normal light, nothing added to the scene or the robot)."
 CONDITION_KEYS = {"scene", "physics", "instructions"}
 EXP_KEYS = {"name", "title", "module_counts", "postures", "trials", "variants", "conditions", "mask_drop"}
 
@@ -71,6 +72,11 @@ class RunSpec:
 
 
 # --- configuration checks ------------------------------------------------------------------------
+def _count(value: object) -> bool:
+    """A positive integer (YAML's `true` is an int to Python, not a count)."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
 def validate(cfg: dict) -> None:
     """Fail early, naming the field, on anything a run would trip over later."""
     exp = cfg["exp"]
@@ -81,18 +87,20 @@ def validate(cfg: dict) -> None:
     counts = exp["module_counts"]
     if not counts or any(isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 5 for n in counts):
         raise ValueError(f"{where}: module_counts must be 1..5, got {counts!r}")
+    if not exp["postures"]:
+        raise ValueError(f"{where}: postures is empty (name some of {sorted(cfg['postures'])})")
     for p in exp["postures"]:
         if p not in cfg["postures"]:
             raise ValueError(f"{where}: posture {p!r} is not in postures ({sorted(cfg['postures'])})")
-    if not isinstance(exp["trials"], int) or exp["trials"] < 1:
+    if not _count(exp["trials"]):
         raise ValueError(f"{where}: trials must be a positive integer, got {exp['trials']!r}")
     if not exp["variants"]:
         raise ValueError(f"{where}: no controller variants")
     chosen = cfg.get("variants")
-    if chosen is not None and (not chosen or set(chosen) - set(exp["variants"])):
+    if chosen is not None and (isinstance(chosen, str) or not chosen or set(chosen) - set(exp["variants"])):
         raise ValueError(f"variants: {chosen!r} must name some of {where}'s variants ({sorted(exp['variants'])})")
-    if not exp["conditions"]:
-        raise ValueError(f"{where}: no conditions (use nominal: {{}})")
+    if NOMINAL not in (exp["conditions"] or {}):  # targets are captured, and every condition compared, there
+        raise ValueError(f"{where}: conditions must include nominal: {{}} (got {sorted(exp['conditions'] or {})})")
     for name, cond in exp["conditions"].items():
         bad = set(cond or {}) - CONDITION_KEYS
         if bad:
@@ -101,9 +109,7 @@ def validate(cfg: dict) -> None:
     drop = exp["mask_drop"]
     if drop is not None and (not isinstance(drop, dict) or drop.get("channel") not in MUSCLES):
         raise ValueError(f"{where}: mask_drop must be null or {{channel: left|center|right}}, got {drop!r}")
-    for key, ok in (("steps", lambda v: isinstance(v, int) and v >= 1),
-                    ("frames_per_capture", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
-                    ("max_skipped_steps", lambda v: isinstance(v, int) and v >= 1),
+    for key, ok in (("steps", _count), ("frames_per_capture", _count), ("max_skipped_steps", _count),
                     ("initial_volts", lambda v: isinstance(v, int | float) and 0 <= v <= float(cfg["rig"]["v_max"])),
                     ("perception", lambda v: v in (None, "learned", "oracle"))):
         if not ok(cfg[key]):
@@ -184,7 +190,6 @@ class RigPool:
         self.key: tuple | None = None
         self.condition: str | None = None
         self.rig: Rig | None = None
-        self.view: Rig | None = None
 
     def get(self, n: int, condition: str) -> Rig:
         cfg, affine = condition_rig_config(self.rig_cfg, self.conditions[condition] or {})
@@ -195,14 +200,21 @@ class RigPool:
                 input(f"Mount the {n}-module robot on the frame, then press Enter ")
             self.rig = self.factory(cfg, n).__enter__()
             self.key = key
-        if self.physical and condition != self.condition and not (condition == NOMINAL and self.condition is None):
-            text = (self.conditions[condition] or {}).get("instructions") if condition != NOMINAL else \
-                "Restore the nominal set-up (normal light, nothing added to the scene or the robot)."
-            if text:
-                input(f"[{condition}] {text} Press Enter when ready ")
+        if self.physical and condition != self.condition:
+            self._ask_for_set_up(condition)
         self.condition = condition
-        self.view = WarpedFeedback(self.rig, affine) if affine else self.rig
-        return self.view
+        return WarpedFeedback(self.rig, affine) if affine else self.rig
+
+    def _ask_for_set_up(self, condition: str) -> None:
+        """Undo the last condition's set-up before the next one's: set-ups would otherwise pile up."""
+        text = []
+        if self.condition not in (None, NOMINAL):
+            text.append(RESTORE_NOMINAL)
+        if condition != NOMINAL and (self.conditions[condition] or {}).get("instructions"):
+            text.append(self.conditions[condition]["instructions"])
+        if text:
+            self.rig.vent()  # the operator works at the frame: nothing pressurised meanwhile
+            input(f"[{condition}] {' Then: '.join(text)} Press Enter when ready ")
 
     def close(self) -> None:
         rig, self.rig, self.key = self.rig, None, None
@@ -375,14 +387,22 @@ def _tracking(enabled: bool, *args, **kwargs) -> contextlib.AbstractContextManag
     return mlflow_run(*args, **kwargs) if enabled else contextlib.nullcontext(NoTracking())
 
 
+# Sensor-noise streams. Each kind ends in its own tag word (7, 8, 9) and a camera's side stream appends 1 to its
+# front one (`SimRig.reseed`), so no two streams coincide, whatever the trial or condition counts. (A tag also
+# keeps the last word non-zero: numpy's SeedSequence ignores trailing zeros.)
 def target_seed(seed: int, n: int, target_index: int) -> list[int]:
     """The noise streams of a target's capture: `target_index` is its place in `plan_targets` (N-major)."""
     return [seed, n, target_index, 7]
 
 
+def scored_seed(seed: int, n: int, target_index: int, condition_index: int) -> list[int]:
+    """The noise streams of a target captured again under a scene-only condition (`scored_target`)."""
+    return [seed, n, target_index, 1 + condition_index, 8]
+
+
 def run_seed(seed: int, n: int, target_index: int, trial: int, condition_index: int) -> list[int]:
     """The noise streams of one run (the sensor noise of its captures), given its target's place in the plan."""
-    return [seed, n, target_index, trial, 1 + condition_index]
+    return [seed, n, target_index, trial, 1 + condition_index, 9]
 
 
 def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[tuple[int, str, np.ndarray | None,
@@ -394,6 +414,11 @@ def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[tu
         return [(len(volts), CUSTOM, volts, None)]
     if target["image"]:
         frame = image_frame(target["image"], target.get("labels"))
+        camera = (cfg["rig"]["sim"] if cfg["rig"]["kind"] == "emulated" else cfg["rig"]).get("camera") or {}
+        size = (camera.get("height"), camera.get("width"))
+        if None not in size and frame.image.shape[:2] != size:
+            raise TargetError(f"target.image {target['image']}: {frame.image.shape[1]}x{frame.image.shape[0]} px, "
+                              f"but rig={cfg['rig']['kind']} captures {size[1]}x{size[0]}")
         first = next(iter(controllers.values()))
         n = first.perception.observe(frame).n_modules
         if not 1 <= n <= 5:
@@ -431,8 +456,8 @@ def _track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: 
 def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: float,
                        gains: dict[str, float]) -> dict:
     exp = cfg["exp"]
-    noise = {f"n{s['n_modules']}_{s['posture']}": s["noise_floor_mse"] for s in summaries
-             if s["noise_floor_mse"] is not None}
+    noise = {f"n{s['n_modules']}_{s['posture']}": s["noise_floor_mse"] for s in summaries  # the nominal target's
+             if s["noise_floor_mse"] is not None and s["condition"] == NOMINAL}
     compute: dict[str, list[float]] = {}
     for s in summaries:
         if s["compute_ms_mean"] is not None:
@@ -441,7 +466,7 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
         "experiment": exp["name"], "title": exp.get("title", exp["name"]), "rig": cfg["rig"]["kind"],
         "steps": cfg["steps"], "frames_per_capture": cfg["frames_per_capture"], "gains": gains,
         "perception": cfg["perception"] or {k: v.get("perception") for k, v in exp["variants"].items()},
-        "variants": list(exp["variants"]), "conditions": list(exp["conditions"]),
+        "variants": list(gains), "conditions": list(exp["conditions"]),  # variants: the ones that ran
         "module_counts": sorted({s["n_modules"] for s in summaries}) or exp["module_counts"],
         "postures": list(dict.fromkeys(s["posture"] for s in summaries)) or exp["postures"],
         "mask_drop": exp["mask_drop"], "results": M.aggregate(summaries),
@@ -452,6 +477,9 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
         "compute_ms_mean_by_n": {n: round(float(np.mean(v)), 1) for n, v in sorted(compute.items())},
         "wall_s": round(wall_s, 1),
     }
+
+
+SIDE_CAMERA_RIGS = ("sim", "emulated")  # the hardware rig has one webcam so far
 
 
 def with_side_view(cfg: dict) -> dict:
@@ -471,9 +499,6 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     validate(cfg)
     exp, t_start = cfg["exp"], time.perf_counter()
     out = Path(cfg["out_dir"]) if cfg.get("out_dir") else Path("reports/experiments") / exp["name"]
-    outputs = ExperimentOutputs(out)
-    outputs.reset()
-    outputs.write_config(cfg)
     v_max = float(cfg["rig"]["v_max"])
     drop = MUSCLES.index(exp["mask_drop"]["channel"]) if exp["mask_drop"] else None
     cache: dict = {}
@@ -481,10 +506,19 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
                                           perception=cfg["perception"], drop_channel=drop, cache=cache)
                    for name, variant in exp["variants"].items() if name in chosen}
+    two_view = [name for name, c in controllers.items() if getattr(c.perception, "uses_side", False)]
+    if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("variants") is None:
+        log.warning("rig=%s has one camera: leaving out the two-view variants %s (name variants=[...] to choose)",
+                    cfg["rig"]["kind"], two_view)
+        controllers = {name: c for name, c in controllers.items() if name not in two_view}
+    elif two_view:
+        cfg = with_side_view(cfg)  # asked for by name on a one-camera rig: says why it cannot run
     gains = {name: c.gain for name, c in controllers.items()}  # K in effect (a learned variant: its checkpoint's)
-    if any(getattr(c.perception, "uses_side", False) for c in controllers.values()):
-        cfg = with_side_view(cfg)
     targets = plan_targets(cfg, controllers)
+    # only now, with the whole configuration checked, do earlier results make way
+    outputs = ExperimentOutputs(out)
+    outputs.reset()
+    outputs.write_config(cfg)
     conditions = list(exp["conditions"])
     trials = int(exp["trials"])
     planned = len(targets) * len(conditions) * trials * len(controllers)
@@ -520,13 +554,20 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                     rig = pool.get(n, condition)
                     for p_index, target in captured:
                         scored = scored_target(rig, cfg["rig"], exp["conditions"][condition] or {}, target,
-                                               [*target_seed(cfg["seed"], n, p_index), 1 + c_index])
+                                               scored_seed(cfg["seed"], n, p_index, c_index))
                         for trial in range(trials):
                             for variant, controller in controllers.items():
                                 spec = RunSpec(variant, condition, n, target.posture, trial)
                                 seed = run_seed(cfg["seed"], n, p_index, trial, c_index)
-                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed, seen,
-                                                            scored)
+                                try:
+                                    summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed,
+                                                                seen, scored)
+                                except BaseException:  # the run recorded itself as interrupted: so does metrics.json
+                                    stopped = outputs.read_run_summary(spec.run_id)
+                                    outputs.write_metrics(experiment_metrics(
+                                        cfg, summaries + ([stopped] if stopped else []), planned,
+                                        time.perf_counter() - t_start, gains))
+                                    raise
                                 summaries.append(summary)
                                 log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
                                          planned, spec.run_id, rows[0]["nmse"] if rows else "-",
