@@ -95,6 +95,7 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     assert "*Not run.*" not in text
     assert "## Ours against the paper's method" in text and "Per-module breakdown" in text
     assert "Final normalized MSE by target posture" in text
+    assert "Final normalized MSE per trial: ours: " in text and "; paper: " in text  # per series, not mixed
     assert "| series | N | twisted | rightward |" in text  # columns in the config's order
     for name in ("structural_nmse_ours", "structural_nmse_paper", "structural_overlays_ours", "ablation_final",
                  "perturbation_overlays",

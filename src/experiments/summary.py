@@ -229,7 +229,8 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     # ablation
     aug, noaug = finals_by_n(abl, PAPER), finals_by_n(abl, NOAUG)
     grows, common = _grows(noaug), sorted(set(aug) & set(noaug))
-    helps = None if not common else float(np.mean([noaug[n] - aug[n] for n in common if n >= 2] or [0.0])) > 0
+    chains = [n for n in common if n >= 2]
+    helps = None if not chains else float(np.mean([noaug[n] - aug[n] for n in chains])) > 0
     ok = None if grows is None or helps is None else (grows and helps)
     ours = ", ".join(f"N={n}: {fmt(aug[n])} vs {fmt(noaug[n])}" for n in common) or "–"
     rows.append(f"| augmentation ablation | without augmentation the error grows with N | with vs without: {ours} | "
@@ -545,9 +546,13 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         curves = curves_for(exp, lambda s, n: f"{s} N={n}")
         fig = plots.plot_curves(figures / "repeatability_nmse.png", curves, "Repeatability (mean ± std over trials)",
                                 reference=0.33, reference_label="paper 0.33") if curves else None
-        finals = [r["final_nmse"] for r in exp["runs"] if r["status"] == "finished"]
+        finals: dict[str, list[float]] = {}
+        for r in exp["runs"]:
+            if r["status"] == "finished":
+                finals.setdefault(r["series"], []).append(r["final_nmse"])
+        listed = "; ".join(f"{s}: {', '.join(fmt(v, 3) for v in vs)}" for s, vs in finals.items()) or "–"
         lines.extend([figure_link(fig, md_dir, "repeatability curves"), "",
-                      f"Final normalized MSE per trial: {', '.join(fmt(v, 3) for v in finals) or '–'}.", "",
+                      f"Final normalized MSE per trial: {listed}.", "",
                       *per_n_table(exp, [OURS, PAPER])])
 
     def ablation(exp: dict) -> None:
@@ -597,7 +602,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         variants = exp["metrics"]["variants"]
         ns = sorted({r["n_modules"] for r in exp["runs"]})
         grid = overlay_figure(figures / "mask_loss_overlays.png", exp,
-                              [(f"{v.split('_')[0]} N={n}",
+                              [(f"{v.replace('_', ' ')} N={n}",
                                 lambda r, v=v, n=n: r["variant"] == v and r["n_modules"] == n)
                                for n in ns for v in variants])
         lines.extend([figure_link(fig, md_dir, "mask-loss curves"), "", *per_n_table(exp, variants), "",
