@@ -96,15 +96,16 @@ def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_sha
 
 
 def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_models):
-    from src.analysis.target_detections import table, target_detections
+    from src.analysis.target_detections import found, table, target_detections
 
     rows = target_detections(["exp=structural", "exp.module_counts=[2]", "exp.postures=[forward,backward]",
                               "frames_per_capture=1"], tiny_models)
     assert [(r["n_modules"], r["posture"]) for r in rows] == [(2, "forward"), (2, "backward")]
     for r in rows:
         assert len(r["module_px"]) == 2 and min(r["module_px"]) > 500  # both modules visible in the label map
-        assert r["kept"] <= 2 and r["scores"] == sorted(r["scores"], reverse=True)
-        assert len(r["module_iou"]) == 2 and all(0.0 <= v <= 1.0 for v in r["module_iou"])
+        # the tiny, untrained segmenter: N proposals kept (N + 2 scores listed), none on a module
+        assert r["kept"] == 2 and len(r["scores"]) == 4
+        assert len(r["module_iou"]) == 2 and max(r["module_iou"]) < 0.3 and found(r) == 0
     good = {**rows[0], "kept": 2, "module_iou": [0.9, 0.8]}
     text = table([good, {**good, "posture": "backward", "module_iou": [0.9, 0.2]},
                   {**good, "posture": "leftward", "kept": 1, "module_iou": [0.9, 0.0]}])
@@ -152,3 +153,17 @@ def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
         load_runs(tmp_path / "structural")
     (tmp_path / "structural" / "metrics.json").write_text("{}")
     assert posture_table(load_runs(tmp_path / "structural"), ["ours", "paper"]) == lines
+
+
+def test_match_modules_pairs_each_true_module_with_its_own_detection():
+    from src.analysis.target_detections import match_modules
+
+    truth = [np.zeros((10, 10), bool) for _ in range(3)]
+    truth[0][0:3], truth[1][4:7], truth[2][8:10] = True, True, True
+    half = np.zeros((10, 10), bool)
+    half[4:7, :5] = True  # half of module 1
+    both = truth[0] | truth[1]  # a proposal over modules 0 and 1
+    # detections in another order than the modules; module 2 has none
+    ious = match_modules(np.array([half, truth[0], both]), truth)
+    assert ious == [1.0, 0.5, 0.0]  # module 0 takes its exact match, module 1 the half, nothing is used twice
+    assert match_modules(np.zeros((0, 10, 10), bool), truth) == [0.0, 0.0, 0.0]

@@ -28,7 +28,7 @@ def test_default_plans_have_the_paper_sizes():
     assert {v for s in grid for v in s.volts[0]} == {i * 0.5 for i in range(11)}
     poses = pose_plan(p["poses_per_n"], p["module_counts"], 5.0, p["seed"])
     assert len(poses) == 250
-    assert all(len(s.volts) == s.n_modules and np.ptp(np.array(s.volts)) <= 5 for s in poses)
+    assert all(len(s.volts) == s.n_modules for s in poses)
     assert all(0 <= v <= 5 for s in poses for t in s.volts for v in t)
     assert len({s.seed for s in grid + poses}) == len(grid) + len(poses)
     assert pose_plan(3, [2], 5.0, 0) == pose_plan(3, [2], 5.0, 0)
@@ -123,5 +123,8 @@ def test_labelme_annotations_of_pose_images(tmp_path):
 @pytest.mark.parametrize("bad_rig", ["nonexistent"])
 def test_unknown_rig_config_is_a_clear_error(tmp_path, bad_rig):
     params = load_params("capture", _smoke_params(tmp_path))
-    with pytest.raises(Exception, match=bad_rig):
+    from hydra.errors import MissingConfigException
+
+    with pytest.raises(MissingConfigException, match=f"Could not find 'rig/{bad_rig}'") as info:
         run_capture({**params, "rig": bad_rig}, tmp_path / "x")
+    assert "\tsim\n" in str(info.value) and "\thardware\n" in str(info.value)  # the choices are listed

@@ -48,7 +48,8 @@ def test_each_context_image_gives_the_driven_modules_pair_in_both_views(tmp_path
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     # resumes: a second run captures nothing
     again = run_capture_context(capture, context, tmp_path)
-    assert all(s["captured"] == 0 for s in again["sets"].values())
+    assert set(again["sets"]) == set(summary["sets"]) != set() and set(again["side_sets"]) == set(summary["sets"])
+    assert all(s["captured"] == 0 for s in [*again["sets"].values(), *again["side_sets"].values()])
     maskset, report = build([tmp_path / "grid"], tmp_path, "oracle", PATCHES, FRAME)
     assert report["samples"] == 8 and report["unformed"] == 0
     records = {prefix_id: rec for prefix_id, rec in

@@ -79,12 +79,15 @@ def test_update_clips_and_holds_on_nan(tmp_path, frames, v_hat, start, expected)
 def test_loop_never_commands_out_of_range(tmp_path, clean_cfg, frames):
     ctl = constant(tmp_path, 9.0)
     ctl.set_target(frames[0], 1)
+    seen = []
     with RecordingSim(clean_cfg, 1) as rig:
-        run_episode(rig, ctl, 4, initial_volts=0.0)
+        run_episode(rig, ctl, 4, initial_volts=0.0, on_step=seen.append)
+    # the controller's own commands, before the rig's clipping (which would hide an out-of-range one)
+    asked = np.array([r.result.volts for r in seen[1:]])
+    np.testing.assert_allclose(asked[:, 0, 0], [4.5, 5.0, 5.0, 5.0])  # 0 + 0.5 (9 - 0), then 4.5 + 2.25 -> 5
+    assert asked.min() >= 0.0 and asked.max() <= 5.0
     sent = np.array(rig.sent)
-    commands = [c[0, 0] for c in sent if c.any()]
-    np.testing.assert_allclose(commands, [4.5, 5.0, 5.0, 5.0])  # 0 + 0.5 (9 - 0), then 4.5 + 2.25 -> 5
-    assert sent.min() >= 0.0 and sent.max() <= 5.0
+    np.testing.assert_allclose([c[0, 0] for c in sent if c.any()], [4.5, 5.0, 5.0, 5.0])
     assert not sent[-1].any()  # closing the rig vented it
 
 
@@ -160,7 +163,8 @@ def test_ibvs_baseline_reaches_a_one_module_target(clean_cfg):
     nmse = image_mse(target.image, last.image) / image_mse(target.image, first.image)
     tip0, tip = (np.linalg.norm(f.tip_mm - target.tip_mm) for f in (first, last))
     assert nmse < 0.6 and tip < 0.7 * tip0, (nmse, tip0, tip)
-    assert max(float(v.max()) for v in rig.sent) <= 5.0
+    asked = np.array([r.result.volts for r in seen[1:]])  # before the rig's clipping
+    assert asked.min() >= 0.0 and asked.max() <= 5.0
 
 
 def test_ibvs_probe_stays_inside_the_voltage_range_with_a_large_probe(clean_cfg):

@@ -50,6 +50,7 @@ def test_every_experiment_config_runs_on_the_smoke_profile(smoke_suite, exp):
         rows = list(csv.DictReader(f))
     assert len(rows) == 3 * m["runs_planned"]  # steps 0..2 of every run
     assert {float(v) for r in rows for v in r["volts"].split(";")} <= set(np.arange(0, 5.0001, 1e-3).round(3))
+    assert len(list((out / "runs").iterdir())) == m["runs_planned"]
     for run in (out / "runs").iterdir():
         assert {"steps.csv", "overlay_first.png", "overlay_final.png", "summary.json"} <= {p.name for p in
                                                                                              run.iterdir()}

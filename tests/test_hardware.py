@@ -85,14 +85,16 @@ def test_open_waits_for_the_boot_line_of_a_board_that_resets(device):
         threading.Timer(0.15, device.reboot).start()
         return ser
 
-    link = SerialLink(device.port, boot_wait_s=10.0, opener=open_and_reset)
+    link = SerialLink(device.port, boot_wait_s=10.0, watchdog_ms=1234, opener=open_and_reset)
     t0 = time.monotonic()
     try:
         assert link.open()["name"] == "SRDAC"
         elapsed = time.monotonic() - t0
+        # the reboot restores the default watchdog: the link's setting reached the board after it
+        assert device.model.watchdog_ms == 1234
     finally:
         link.close()
-    assert 0.15 <= elapsed < 5.0  # ended by the boot line, not by boot_wait_s
+    assert elapsed < 5.0  # ended by the boot line, not by waiting out boot_wait_s (10 s)
 
 
 def test_wrong_firmware_version_is_refused(device, monkeypatch):
@@ -221,8 +223,11 @@ def test_settling_keeps_the_watchdog_fed(device):
     cfg = hw_cfg("firmware.watchdog_ms=1000", "firmware.keepalive_s=0.05", "settle_s=1.5")
     with HardwareRig(cfg, 1, camera=StubCamera(), port=device.port) as rig:
         rig.apply([0, 1.0, 0])
+        reads = device.received_commands().count("R")
         rig.settle()  # longer than the watchdog, but read-backs keep the pressure on
         assert device.outputs[1] == round(1.0 / LSB)
+        # it did wait past the watchdog (1.5 s / 1 s), feeding it on the way: not one read-back but many
+        assert device.received_commands().count("R") - reads >= 3
         frame = rig.capture()
         np.testing.assert_array_equal(frame.volts, [[0, 1.0, 0]])
 
@@ -378,7 +383,7 @@ def test_interrupt_during_a_control_loop_ends_with_a_vent(emulated, signum, exc)
         timer.join()
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert steps > 0
+    assert steps > 0 and "A" in emulated.device.received_commands()  # it was driving when the signal came
     assert emulated.device.received_commands()[-1] == "V"
     assert emulated.device.outputs == [0] * 16
     np.testing.assert_array_equal(emulated.sim_volts, 0)

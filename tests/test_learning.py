@@ -191,7 +191,12 @@ def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):
         save_checkpoint(tmp_path / "c.pt", model, meta | {"v_max": v_max})
         ctrl = Controller.load(tmp_path / "c.pt")
         outs.append(ctrl.estimate(masks, masks, np.array([[5.0, 5.0, 5.0]] * 2)))
-    # the same network sees v/V_max = 1 vs 0.5 and scales its output by V_max: the results differ
+    # the same network sees v/V_max = 1 vs 0.5 and scales its output by V_max: both come from the checkpoint
+    model.eval()
+    for v_max, out in zip((5.0, 10.0), outs, strict=True):
+        with torch.no_grad():
+            x = controller_input(torch.as_tensor(masks), torch.as_tensor(masks), torch.full((2, 3), 5.0), v_max)
+            np.testing.assert_allclose(out, model(x).numpy() * v_max, rtol=1e-5, atol=1e-5)
     assert not np.allclose(outs[0], outs[1])
     with pytest.raises(ValueError, match="not a reconstructor checkpoint"):
         MaskFiller.load(tmp_path / "c.pt")

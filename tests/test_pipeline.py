@@ -48,6 +48,7 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert set(learning["reconstructor_val_iou"]) == {"left", "center", "right"}
     for exp in ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline"):
         results = json.loads((ws / f"reports/experiments/{exp}/metrics.json").read_text())["results"]
+        assert results, exp
         for by_n in results.values():
             assert {"final_nmse_mean", "final_nmse_std", "final_tip_error_mm_mean", "steps_to_90pct"} <= set(by_n["2"])
     assert "| 5-module final error |" in (ws / "reports/summary.md").read_text()
