@@ -512,7 +512,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                     cfg["rig"]["kind"], two_view)
         controllers = {name: c for name, c in controllers.items() if name not in two_view}
     elif two_view:
-        cfg = with_side_view(cfg)  # asked for by name on a one-camera rig: says why it cannot run
+        cfg = with_side_view(cfg)  # every variant sees the side camera (asked for by name on one camera: says why not)
     gains = {name: c.gain for name, c in controllers.items()}  # K in effect (a learned variant: its checkpoint's)
     targets = plan_targets(cfg, controllers)
     # only now, with the whole configuration checked, do earlier results make way
