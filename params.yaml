@@ -204,7 +204,7 @@ controller_ours: &controller_ours  # same network; canonical frames, near pairs,
 controller_ours_2view:     # ours with the side view's silhouettes (11 input channels)
   <<: *controller_ours
   variant: ours_2view
-  iterations: 1200         # as piloted with the side view (docs/decisions.md); 5000 not tried for it
+  iterations: 1200         # 5000 piloted in session 33, not adopted (docs/decisions.md)
   gain: 1.0                # its targets are not turned: the full step (checked stable in the sim)
 
 reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set

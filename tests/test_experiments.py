@@ -68,9 +68,9 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     assert all(v is None for s, v in floors.items() if ":" not in s)  # nominal: the noise floor is the floor
     noise = {s: by_n["2"]["noise_floor_nmse_mean"] for s, by_n in pert["results"].items()}
     scene = {s: by_n["2"]["scene_change_nmse_mean"] for s, by_n in pert["results"].items()}
-    # every perturbation changes the scene only: scored against the target captured again under it, the target's
-    # own voltages leave noise (and the transform's resampling), while against the nominal target they would not
-    assert all(v < 3 * noise[s] for s, v in floors.items() if ":" in s)
+    # every perturbation changes the scene only: scored against the target captured again under it, its floor is
+    # that capture's own noise, while against the nominal target the scene alone would stand far above it
+    assert all(v == noise[s] for s, v in floors.items() if ":" in s)
     assert all(v > 10 * noise[s] for s, v in scene.items() if ":" in s)
     assert all(v is None for s, v in scene.items() if ":" not in s)
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))

@@ -573,13 +573,13 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
                               [(c, lambda r, c=c: r["condition"] == c) for c in conds])
         series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
         lines.extend([figure_link(fig, md_dir, "perturbation curves"), "",
-                      *per_n_table(exp, series, condition_floor=True, scene_change=True), "",
+                      *per_n_table(exp, series, scene_change=True), "",
                       "Targets are captured in the nominal scene and given to the controller as they are. The "
                       "image metric (MSE, IoU) compares each step with the target pose captured again under the "
                       "run's condition (dimmer, with the object in view, transformed), so it scores the robot's "
-                      "shape in one scene. The condition floor is the normalized MSE between that capture and its "
-                      "repeat (the noise there); the next column is what the scene alone adds "
-                      "against the nominal target, the floor of the image metric had it been kept.", "",
+                      "shape in one scene, and its noise floor there is that capture against its repeat. The "
+                      "column after it is what the scene alone adds against the nominal target, the floor the "
+                      "image metric would have had against that one.", "",
                       figure_link(grid, md_dir, "perturbation overlays")])
 
     def payload(exp: dict) -> None:
