@@ -112,9 +112,10 @@ def figure_link(path: Path | None, md_dir: Path, alt: str) -> str:
 
 # --- the document --------------------------------------------------------------------------------
 def per_n_table(exp: dict, series: list[str], condition_floor: bool = False, scene_change: bool = False) -> list[str]:
-    """`condition_floor`: a column with the image metric's floor under each condition (the target's own voltages
-    under that scene or load). `scene_change`: one with what a scene-only condition alone adds to the image metric
-    against the nominal target (the runs are scored against the target captured under the condition)."""
+    """`condition_floor`: a column with the image metric's floor under each condition (the payload's: the target's
+    own voltages under the load; a scene's floor is the noise floor, already a column). `scene_change`: one with
+    what a scene-only condition alone adds to the image metric against the nominal target (the runs are scored
+    against the target captured under the condition)."""
     ns = sorted({int(n) for s in series for n in exp["metrics"]["results"].get(s, {})})
     extra = (" condition floor (NMSE) |" if condition_floor else "") + (
         " scene alone, against the nominal target (NMSE) |" if scene_change else "")
