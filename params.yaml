@@ -192,19 +192,19 @@ controller_paper_noaug:    # the ablation: same network and budget, no augmentat
 controller_ours: &controller_ours  # same network; canonical frames, near pairs, delta prediction
   <<: *controller_paper
   variant: ours
-  iterations: 5000         # with the null step and turned targets, longer fits no longer cost the chains what they
-                           # did; N = 1 0.067 -> 0.043 (docs/decisions.md, "`ours`: 5000 iterations again")
+  iterations: 5000         # the paper's; with the null step and turned targets the longer fit costs the chains
+                           # nothing (docs/decisions.md)
   pairs: near+random
   near_fraction: 0.5       # half the pairs: partner within near_radius_v of the anchor on every muscle
   near_radius_v: 1.0
   predicts: delta          # partner - anchor
   gain: 0.7                # the delta is where to go from here, but with turned targets (conf/controller/ours.yaml)
-                           # K = 1 overshoots down the chain: repeatability std 0.09 against 0.03 (issue 7 pilots)
+                           # K = 1 overshoots down the chain (repeatability std 0.09 against 0.03; docs/decisions.md)
 
 controller_ours_2view:     # ours with the side view's silhouettes (11 input channels)
   <<: *controller_ours
   variant: ours_2view
-  iterations: 1200         # 5000 piloted in session 33, not adopted (docs/decisions.md)
+  iterations: 1200         # 5000 measured no better in closed loop (docs/decisions.md)
   gain: 1.0                # its targets are not turned: the full step (checked stable in the sim)
 
 reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set

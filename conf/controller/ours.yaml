@@ -1,4 +1,4 @@
-# Ours (issue 7): the paper's network in canonical module frames (level base, fixed scale, neighbours
+# Ours: the paper's network in canonical module frames (level base, fixed scale, neighbours
 # suppressed), trained on near + random pairs to predict the voltage change; gain K (0.7) from the
 # checkpoint. The checkpoint's meta carries the frame, so the controller draws the masks the same way.
 defaults:

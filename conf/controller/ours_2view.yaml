@@ -1,7 +1,7 @@
 # Ours with a second camera: the side view's module silhouettes (its own module segmenter, the same
 # canonical frames) as a 4th mask channel, so bending toward or away from the front camera is seen.
 # An experiment with this variant turns the rig's side camera on for every variant (sim/emulated).
-# The gain falls as in `ours` (docs/decisions.md has the pilots on two noise draws).
+# The gain falls as in `ours`.
 defaults:
   - ours
   - _self_

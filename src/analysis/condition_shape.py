@@ -7,7 +7,7 @@ The image metric is the MSE of raw RGB images, so a condition that changes pixel
 light, a visible mass, a transformed feedback image) lifts the lowest value it can reach there: the experiment's
 `condition_floor_nmse`, the target's own voltages under the condition. The shape errors (sim ground truth, world
 mm) do not depend on the pixels, so their ratio to nominal says whether the controller coped. Reads only an
-experiment's `metrics.json` (committed with the record, so this runs on a fresh clone).
+experiment's `metrics.json` (committed, so this runs on a fresh clone).
 """
 
 from __future__ import annotations

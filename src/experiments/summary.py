@@ -20,7 +20,7 @@ from src.experiments import plots
 
 PAPER = "paper"  # the variant the paper's figures describe
 NOAUG = "paper_noaug"
-OURS = "ours"  # canonical frames + near pairs + delta (issue 7)
+OURS = "ours"  # canonical frames + near pairs + delta
 OURS_2VIEW = "ours_2view"  # ours + the side camera's silhouettes
 TOL = 0.1  # absolute normalized-MSE tolerance used by "comparable" and "≈"
 
@@ -499,7 +499,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
               "## Against the paper (SPEC §5)", "",
               "Rows describe the `paper` variant (the method as published).", "",
               *paper_rows(exps, load_timings(capture_summary, learning_dir)), "",
-              "## Ours against the paper's method (issue 7)", "",
+              "## Ours against the paper's method", "",
               "`ours`: canonical module frames (level base, fixed scale, neighbours suppressed), near + random "
               f"training pairs predicting Δv, K = {fmt(gain_of(exps.get('structural'), OURS), 2)}, trained on the "
               "level single-module grid as captured; at run "
