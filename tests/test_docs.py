@@ -1,0 +1,89 @@
+"""The README and docs quote reports/ faithfully, stay short, and describe the system as it is."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from src.config import ROOT
+from src.docs import BEGIN, DOCS, END, cited_value, citations, stale_figures, write_headline
+
+
+def test_every_quoted_figure_matches_its_report() -> None:
+    assert stale_figures() == []
+
+
+def test_the_docs_quote_reports() -> None:
+    """The checker has something to check: the README cites perception and timing figures."""
+    cited = [c for name in DOCS for c in citations(ROOT / name)]
+    assert len(cited) >= 5
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split(BEGIN, 1)[1].split(END, 1)[0]
+    assert "`ours`" in block and "noise floor" in block
+
+
+@pytest.fixture
+def workspace(tmp_path: Path) -> Path:
+    """A copy of the docs beside the real reports, to be made stale on purpose."""
+    for name in DOCS:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ROOT / name, tmp_path / name)
+    (tmp_path / "reports").symlink_to(ROOT / "reports")
+    return tmp_path
+
+
+def test_a_wrong_citation_is_caught(workspace: Path) -> None:
+    readme = workspace / "README.md"
+    first = citations(readme)[0]
+    text = readme.read_text().splitlines()
+    line = text[first.line - 1]
+    wrong = f"{float(first.quoted) + 1:.{len(first.quoted.split('.')[1]) if '.' in first.quoted else 0}f}"
+    text[first.line - 1] = line.replace(f"{first.quoted}", wrong, 1)
+    readme.write_text("\n".join(text) + "\n")
+    problems = stale_figures(workspace)
+    assert len(problems) == 1 and f"README.md:{first.line}" in problems[0] and wrong in problems[0]
+
+
+def test_a_wrong_headline_is_caught_and_rewritten(workspace: Path) -> None:
+    readme = workspace / "README.md"
+    text = readme.read_text()
+    head, rest = text.split(BEGIN, 1)
+    block, tail = rest.split(END, 1)
+    readme.write_text(head + BEGIN + re.sub(r"0\.\d{3}", "0.999", block, count=1) + END + tail)
+    assert any("headline table differs" in p for p in stale_figures(workspace))
+    assert write_headline(readme, workspace / "reports")
+    assert readme.read_text() == text and stale_figures(workspace) == []
+
+
+def test_a_citation_of_a_missing_key_is_caught(workspace: Path) -> None:
+    readme = workspace / "README.md"
+    readme.write_text(readme.read_text() + '\n0.5 [↗](reports/segmenters/metrics.json "module.no_such_key")\n')
+    assert any("no_such_key" in p for p in stale_figures(workspace))
+
+
+def test_scaled_keys(tmp_path: Path) -> None:
+    report = tmp_path / "r.json"
+    report.write_text('{"a": {"b": [0.25, 120.0]}}')
+    assert cited_value(report, "a.b.0*100") == 25.0
+    assert cited_value(report, "a.b.1/60") == 2.0
+
+
+def test_sizes() -> None:
+    assert (ROOT / "README.md").stat().st_size <= 12_000
+    assert (ROOT / "docs/decisions.md").stat().st_size <= 25_000
+
+
+# Built from pieces so that this file does not match itself.
+HISTORY = r"sessions? [0-9]|draws? of the record|the record\s?:|(third|fourth) draw"
+
+
+def test_no_build_history_in_the_tree() -> None:
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    found = subprocess.run(["git", "grep", "-niE", HISTORY.replace(r"\s?", "")], cwd=ROOT,
+                           capture_output=True, text=True)
+    assert found.stdout == "", found.stdout
