@@ -38,8 +38,10 @@ HEADLINE_ROWS = (
     ("IBVS + Broyden baseline", "baseline", "ibvs_broyden"),
 )
 
+# A citation may wrap across lines wherever it has a space.
 CITATION = re.compile(r"(?P<num>-?\d+(?:\.\d+)?)(?P<unit>\s?(?:mm|ms|min|s|V|%|×))?"
-                      r" \[↗\]\((?P<path>[^ )]+) \"(?P<key>[^\"]+)\"\)")
+                      r"\s+\[↗\]\((?P<path>[^\s)]+)\s+\"(?P<key>[^\"]+)\"\)")
+MARK = "[↗]"
 
 
 def _metrics(reports: Path, experiment: str) -> dict:
@@ -105,10 +107,15 @@ class Citation:
 
 
 def citations(doc: Path) -> list[Citation]:
-    out = []
-    for i, line in enumerate(doc.read_text().splitlines(), 1):
-        for m in CITATION.finditer(line):
-            out.append(Citation(doc, i, m["num"], Path(os.path.normpath(doc.parent / m["path"])), m["key"]))
+    """Every citation of a doc; a `[↗]` that is not part of one is an error naming its line."""
+    text = doc.read_text()
+    out = [Citation(doc, text.count("\n", 0, m.start("path")) + 1, m["num"],
+                    Path(os.path.normpath(doc.parent / m["path"])), m["key"]) for m in CITATION.finditer(text)]
+    if len(out) != text.count(MARK):
+        cited = {c.line for c in out}
+        bad = [i for i, line in enumerate(text.splitlines(), 1) if MARK in line and i not in cited]
+        raise ValueError(f"{doc}: a {MARK} that is not a citation (number, link, key title) near line "
+                         f"{bad[0] if bad else '?'}")
     return out
 
 
@@ -135,7 +142,12 @@ def stale_figures(root: Path = ROOT, docs: tuple[str, ...] = DOCS) -> list[str]:
     if _replace_block(text, headline_table(root / "reports"), readme) != text:
         problems.append(f"{readme}: the headline table differs from reports/ (python -m src.docs --write)")
     for name in docs:
-        for c in citations(root / name):
+        try:
+            cited = citations(root / name)
+        except ValueError as e:
+            problems.append(str(e))
+            continue
+        for c in cited:
             where = f"{c.doc.relative_to(root)}:{c.line}"
             try:
                 value = cited_value(c.report, c.key)
@@ -143,7 +155,7 @@ def stale_figures(root: Path = ROOT, docs: tuple[str, ...] = DOCS) -> list[str]:
                 problems.append(f"{where}: {c.key} in {c.report}: {e!r}")
                 continue
             decimals = len(c.quoted.split(".")[1]) if "." in c.quoted else 0
-            if abs(round(value, decimals) - float(c.quoted)) > 0.5 * 10 ** -decimals + 1e-9:
+            if abs(value - float(c.quoted)) > 0.5 * 10 ** -decimals + 1e-9:  # the quote rounds the value
                 problems.append(f"{where}: quotes {c.quoted}, {c.report.relative_to(root)} {c.key} is "
                                 f"{round(value, decimals)}")
     return problems
