@@ -73,7 +73,7 @@ module_segmenter: &module_segmenter
   anchor_ratios: [0.5, 1.0, 2.0]   # height / width
   max_detections: 10
   score_thresh: 0.5        # detections kept by the module extractor
-  iterations: 1000         # 200 (2 epochs) left val bbox / segm AP at 0.86 / 0.93; 1000: 0.97 / 0.98
+  iterations: 1000         # shorter schedules end with the loss still falling (docs/decisions.md)
   warmup: 30
   batch_size: 2
   lr: 0.001
@@ -114,7 +114,7 @@ actuator_segmenter:
   anchor_ratios: [2.0, 4.0, 8.0]   # muscles are tall
   max_detections: 10
   actuator_masks: {score_thresh: 0.5, min_area_px: 20}
-  iterations: 1000         # 300: loss still falling at the end; val segm AP 0.85 at 300, 0.86 at 1000
+  iterations: 1000         # shorter schedules end with the loss still falling
   warmup: 30
   batch_size: 4
   lr: 0.001
@@ -161,8 +161,8 @@ augment_2view:             # as augment_ours; one transform for all four channel
   <<: *augment_ours
 
 augment_ours_none:         # the set the ours controller trains on: the level grid's pairs as captured
-  <<: *augment_none        # (factor 1); augmentation made chains worse for ours, as for paper, and so did
-  captures: [level]        # the tilted-base and passive-neighbour grids (README "Learning")
+  <<: *augment_none        # (factor 1); augmentation makes chains worse for ours, as for paper, and so do
+  captures: [level]        # the tilted-base and passive-neighbour grids (docs/decisions.md)
 
 augment_2view_none:        # the same for ours_2view
   <<: *augment_none
