@@ -96,13 +96,14 @@ def _break(folder: Path, case: str) -> tuple[Path, str]:
     if case == "size_mismatch":
         return (_write(folder, "bad", [_shape("module", [[0, 0], [5, 0], [5, 5]])], declared=(64, 48)),
                 "64x48 does not match the image 'bad.png' (40x30)")
-    if case == "circle":
-        return _write(folder, "bad", [_shape("module", [[0, 0], [5, 0]], 1, "circle")]), "unsupported shape_type"
+    if case == "line":
+        return (_write(folder, "bad", [_shape("module", [[0, 0], [5, 0]], 1, "line")]),
+                "shape 0 ('module'): unsupported shape_type 'line'")
     raise AssertionError(case)
 
 
 @pytest.mark.parametrize(
-    "case", ["unreadable", "missing_image", "unknown_label", "two_points", "size_mismatch", "circle"]
+    "case", ["unreadable", "missing_image", "unknown_label", "two_points", "size_mismatch", "line"]
 )
 def test_bad_input_names_file_and_problem_and_writes_nothing(tmp_path, case, capsys):
     _good_set(tmp_path / "in")
