@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from src.config import ROOT
-from src.docs import BEGIN, DOCS, END, cited_value, citations, stale_figures, write_headline
+from src.docs import BEGIN, DOCS, END, citations, cited_value, stale_figures, write_headline
 
 
 def test_every_quoted_figure_matches_its_report() -> None:
