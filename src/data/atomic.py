@@ -1,4 +1,9 @@
-"""Writes that are either complete or absent: write to a temporary sibling, fsync, rename."""
+"""Writes that are either complete or absent (write to a temporary sibling, fsync, rename), and reads whose
+errors name the file.
+
+A write that fails raises `WriteError` naming the file it was for (not the temporary sibling); a read that
+fails raises `LoadError` naming the file and what it was read as, in one line.
+"""
 
 from __future__ import annotations
 
@@ -6,24 +11,47 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 
+class WriteError(OSError):
+    """A file could not be written; the message names it."""
+
+
+class LoadError(ValueError):
+    """A file could not be read as what it should be; the message names it (one line)."""
+
+
+def first_line(error: BaseException) -> str:
+    """`Type: message` on one line: library errors (torch's unpickler, zip reader) run to many."""
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0]}" if lines else type(error).__name__
+
+
 def write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        tmp = None
+    except OSError as e:
+        other = None if e.filename is None else Path(os.fsdecode(e.filename))
+        own = other is None or other == path or (other.parent == path.parent  # or its temporary sibling
+                                                  and other.name.startswith(f".{path.name}."))
+        raise WriteError(f"{path}: could not write ({e.strerror or first_line(e)}"
+                         f"{'' if own else f': {e.filename}'})") from e
+    finally:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def write_text(path: str | Path, text: str) -> None:
@@ -34,12 +62,26 @@ def write_json(path: str | Path, obj: object, indent: int | None = 2) -> None:
     write_text(path, json.dumps(obj, indent=indent) + "\n")
 
 
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """RGB (H, W, 3) or single-channel (H, W) uint8 image, in the format its suffix names (as cv2.imwrite would
+    choose, but checked: imwrite returns False where this raises)."""
+    suffix = Path(path).suffix.lower()
+    img = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    try:
+        ok, buf = cv2.imencode(suffix, img)
+    except cv2.error as e:
+        raise WriteError(f"{path}: no image format for the suffix {suffix!r} (.png, .jpg, ...)") from e
+    if not ok:
+        raise WriteError(f"{path}: {suffix} encoding failed")
+    write_bytes(path, buf.tobytes())
+
+
 def write_png(path: str | Path, image: np.ndarray) -> None:
     """RGB (H, W, 3) or single-channel (H, W) uint8 image as PNG."""
     img = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
     ok, buf = cv2.imencode(".png", img)
     if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
+        raise WriteError(f"{path}: PNG encoding failed")
     write_bytes(path, buf.tobytes())
 
 
@@ -50,3 +92,36 @@ def read_png(path: str | Path, rgb: bool = True) -> np.ndarray:
     if img is None:
         raise OSError(f"{path}: missing or not a readable image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if rgb else img
+
+
+def read_json(path: str | Path, what: str) -> Any:
+    """A JSON file; a missing, unreadable or malformed one raises `LoadError` naming it as `what`."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise LoadError(f"{path}: cannot read the {what} ({first_line(e)})") from e
+
+
+def load_torch(path: str | Path, what: str, device: Any = "cpu") -> dict:
+    """`torch.load(weights_only=True)` of a checkpoint that must be a dict; a truncated, empty or foreign file
+    raises `LoadError` naming it as `what` (the caller checks that it exists, with its own hint)."""
+    import torch
+
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # zip reader, unpickler, EOF: each says only what broke, not in which file
+        raise LoadError(f"{path}: {what} is truncated or not a checkpoint ({first_line(e)})") from e
+    if not isinstance(ckpt, dict):
+        raise LoadError(f"{path}: {what} holds a {type(ckpt).__name__}, not a checkpoint's dict")
+    return ckpt
+
+
+def nonfinite_tensors(state: dict) -> list[str]:
+    """Names of the floating-point tensors of a state dict that hold NaN or inf (a diverged training)."""
+    import torch
+
+    return [name for name, t in state.items() if isinstance(t, torch.Tensor) and t.is_floating_point()
+            and not bool(torch.isfinite(t).all())]
+

@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> None:
     for section in ("controller_paper", "controller_paper_noaug", "controller_ours", "controller_ours_2view",
                     "reconstructor", "reconstructor_ours"):
         train_report = Path(args.reports) / f"{section}.json"
-        timing[section] = json.loads(train_report.read_text())["train_s"] if train_report.exists() else None
+        timing[section] = atomic.read_json(train_report, f"training report of {section}")["train_s"] \
+            if train_report.exists() else None
     metrics["training_time_s"] = timing
     atomic.write_json(args.out, metrics)
     log.info("%s", json.dumps({k: v for k, v in metrics.items() if "mae_volts" in k or "reconstructor" in k}))
