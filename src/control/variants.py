@@ -15,6 +15,7 @@ from src.config import ROOT, load_params
 from src.control.controller import VisualController, WholeBodyController
 from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
+from src.data.atomic import LoadError
 from src.learning.models import Controller, MaskFiller
 from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
@@ -63,13 +64,25 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
     missing = REQUIRED[kind] - set(variant) - ({"perception"} if perception else set())
     if missing:
         raise ValueError(f"controller {name!r}: missing keys {sorted(missing)} for kind {kind}")
-    models, cache = Path(models_dir), {} if cache is None else cache
-    perception_kind = perception or variant["perception"]
+    for key in ("checkpoint", "reconstructor"):  # a file name under models_dir; null: absent (the default)
+        if variant.get(key) is not None and (not isinstance(variant[key], str) or not variant[key].strip()):
+            raise ValueError(f"controller {name!r}: {key} must name a file under models_dir, got {variant[key]!r}")
+    try:
+        return _build(name, kind, variant, Path(models_dir), v_max, perception or variant["perception"],
+                      drop_channel, {} if cache is None else cache)
+    except LoadError as e:  # the file is named already; say which variant wanted it
+        raise LoadError(f"controller {name!r}: {e}") from e
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"controller {name!r}: {e}") from e
+
+
+def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
+           drop_channel: int | None, cache: dict) -> VisualController:
     if kind == "learned":
         predictor = Controller.load(models / variant["checkpoint"])
         # the predictor's patches must be cut the way its training patches were: the checkpoint says how
         patch = PatchConfig.from_dict(predictor.meta["patch"])
-        filler = MaskFiller.load(models / variant.get("reconstructor", "reconstructor.pt")) \
+        filler = MaskFiller.load(models / (variant.get("reconstructor") or "reconstructor.pt")) \
             if variant["reconstruct"] else None
         frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # masks cut the way its training masks were
         side = predictor.meta.get("side_frame")  # trained with the side camera's silhouettes (ours_2view)

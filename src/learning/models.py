@@ -11,14 +11,18 @@ predicts) copied from the data set they were trained on, and load with `weights_
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from src.data.atomic import write_bytes
+from src.data.atomic import LoadError, first_line, load_torch, nonfinite_tensors, write_bytes
 from src.rig.base import MUSCLES
+
+T = TypeVar("T")
 
 
 # --- networks ------------------------------------------------------------------------------------
@@ -119,13 +123,31 @@ def save_checkpoint(path: str | Path, model: nn.Module, meta: dict, extra: dict 
 
 
 def _load(path: str | Path, kind: str, device: str | torch.device) -> dict:
+    """A checkpoint of `kind` whose weights are all finite; every failure names the file, in one line."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: {kind} checkpoint not found (run `dvc repro` to train it)")
-    ckpt = torch.load(path, map_location=device, weights_only=True)
-    if ckpt.get("meta", {}).get("kind") != kind:
-        raise ValueError(f"{path}: not a {kind} checkpoint (meta.kind = {ckpt.get('meta', {}).get('kind')!r})")
+    ckpt = load_torch(path, f"{kind} checkpoint", device)
+    meta = ckpt.get("meta")
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        found = meta.get("kind") if isinstance(meta, dict) else None
+        raise LoadError(f"{path}: not a {kind} checkpoint (meta.kind = {found!r})")
+    if not isinstance(ckpt.get("state_dict"), dict):
+        raise LoadError(f"{path}: {kind} checkpoint has no state_dict")
+    bad = nonfinite_tensors(ckpt["state_dict"])
+    if bad:  # a diverged training: its predictions would be NaN, and NaN volts hold the robot where it is
+        raise LoadError(f"{path}: {kind} checkpoint holds non-finite weights ({len(bad)} tensors, first "
+                        f"{bad[0]}); retrain it")
     return ckpt
+
+
+def _restore(path: str | Path, kind: str, make: Callable[[], T]) -> T:
+    """`make()`, which builds the network a checkpoint's meta describes and loads its state; a meta or state that
+    does not fit names the file."""
+    try:
+        return make()
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise LoadError(f"{path}: {kind} checkpoint does not fit its network ({first_line(e)})") from e
 
 
 def build_predictor(meta: dict) -> VoltagePredictor:
@@ -147,9 +169,13 @@ class Controller:
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Controller:
         ckpt = _load(path, "controller", device)
-        model = build_predictor(ckpt["meta"])
-        model.load_state_dict(ckpt["state_dict"])
-        return cls(model, ckpt["meta"], device)
+
+        def make() -> Controller:
+            model = build_predictor(ckpt["meta"])
+            model.load_state_dict(ckpt["state_dict"])
+            return cls(model, ckpt["meta"], device)
+
+        return _restore(path, "controller", make)
 
     @torch.inference_mode()
     def estimate(self, current: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
@@ -187,9 +213,13 @@ class MaskFiller:
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> MaskFiller:
         ckpt = _load(path, "reconstructor", device)
-        model = Reconstructor(int(ckpt["meta"]["arch"]["base"]))
-        model.load_state_dict(ckpt["state_dict"])
-        return cls(model, ckpt["meta"], device)
+
+        def make() -> MaskFiller:
+            model = Reconstructor(int(ckpt["meta"]["arch"]["base"]))
+            model.load_state_dict(ckpt["state_dict"])
+            return cls(model, ckpt["meta"], device)
+
+        return _restore(path, "reconstructor", make)
 
     @torch.inference_mode()
     def fill(self, masks: np.ndarray, found: np.ndarray, volts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

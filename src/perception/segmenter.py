@@ -28,7 +28,7 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
-from src.data.atomic import write_bytes
+from src.data.atomic import LoadError, first_line, load_torch, nonfinite_tensors, write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,11 @@ def _resnet50_fpn(cfg: dict, initialize: bool) -> MaskRCNN:
             log.warning("resnet50_fpn: no local COCO weights (looked in %s); training from scratch",
                         cfg.get("coco_weights") or torch.hub.get_dir())
         else:
-            model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+            state = load_torch(path, "COCO weights")
+            try:
+                model.load_state_dict(state)
+            except RuntimeError as e:
+                raise LoadError(f"{path}: COCO weights do not fit maskrcnn_resnet50_fpn ({first_line(e)})") from e
             log.info("resnet50_fpn: initialized from COCO weights %s", path)
     n = len(cfg["classes"]) + 1
     model.roi_heads.box_predictor = FastRCNNPredictor(model.roi_heads.box_predictor.cls_score.in_features, n)
@@ -124,11 +128,18 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: segmenter checkpoint not found (run `dvc repro` to train it)")
-    ckpt = torch.load(path, map_location=device, weights_only=True)
-    if "config" not in ckpt or "state_dict" not in ckpt:
-        raise ValueError(f"{path}: not a segmenter checkpoint (needs 'config' and 'state_dict')")
-    model = build_segmenter(ckpt["config"], initialize=False)
-    model.load_state_dict(ckpt["state_dict"])
+    ckpt = load_torch(path, "segmenter checkpoint", device)
+    if not isinstance(ckpt.get("config"), dict) or not isinstance(ckpt.get("state_dict"), dict):
+        raise LoadError(f"{path}: not a segmenter checkpoint (needs 'config' and 'state_dict')")
+    bad = nonfinite_tensors(ckpt["state_dict"])
+    if bad:  # a diverged training: every score would be NaN and no module would ever be found
+        raise LoadError(f"{path}: segmenter checkpoint holds non-finite weights ({len(bad)} tensors, first "
+                        f"{bad[0]}); retrain it")
+    try:
+        model = build_segmenter(ckpt["config"], initialize=False)
+        model.load_state_dict(ckpt["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise LoadError(f"{path}: segmenter checkpoint does not fit its network ({first_line(e)})") from e
     return model.to(device).eval(), ckpt["config"]
 
 
