@@ -17,11 +17,13 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from src.data.atomic import WriteError, write_image  # noqa: E402
 from src.rig.base import Frame, Rig, RigError  # noqa: E402
 from src.rig.sim_model import build_mjcf  # noqa: E402
 
@@ -293,22 +295,35 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "calibrate":
         print(json.dumps(calibrate(cfg), indent=2))
         return 0
+    out = Path(args.out)
+    if not out.parent.is_dir():  # checked before the render: a typo in the folder costs no minute of MuJoCo
+        print(f"render: {out}: folder {out.parent} does not exist", file=sys.stderr)
+        return 2
+    if args.volts == []:  # `--volts` with no values is not the demo pose
+        print("render: --volts given without values (3 per module, or leave it out for the demo pose)",
+              file=sys.stderr)
+        return 2
     volts = args.volts or [v for m in range(args.modules) for v in ([4, 0, 1], [0, 1, 4])[m % 2]]
     with SimRig(cfg, args.modules) as rig:
         frame = rig.step(volts)
-    save_overview(args.out, frame)
-    print(args.out)
+    try:
+        save_overview(out, frame)
+    except WriteError as e:
+        print(f"render: {e}", file=sys.stderr)
+        return 2
+    print(out)
     return 0
 
 
-def save_overview(path: str, frame: Frame) -> None:
-    """The image beside a colour rendering of its label map (what a screenshot should show)."""
+def save_overview(path: str | Path, frame: Frame) -> None:
+    """The image beside a colour rendering of its label map (what a screenshot should show), in the format the
+    suffix names; a failed write raises `WriteError` naming `path`."""
     from src.rig.overlay import label_colors
 
     panels = [frame.image, label_colors(frame.labels)]
     for name, img in frame.views.items():
         panels += [img, label_colors(frame.view_labels[name])]
-    cv2.imwrite(path, cv2.cvtColor(np.concatenate(panels, axis=1), cv2.COLOR_RGB2BGR))
+    write_image(path, np.concatenate(panels, axis=1))
 
 
 if __name__ == "__main__":
