@@ -8,21 +8,20 @@
 
 Experiments: conf/exp/ (structural, repeatability, ablation, perturbation, payload, mask_loss, baseline).
 Reports go to reports/experiments/<exp>/ (or out_dir) as they are produced, then to MLflow.
-Exit status 1 when some runs failed (metrics.json lists them).
+Exit status 1 when some runs failed (metrics.json lists them); 2, with one line naming it, when a value, the
+output folder or a file is refused or a write fails; 130 on Ctrl-C and 143 on SIGTERM, after a line saying
+where it stopped (the rig vented, metrics.json written).
 """
 
 from __future__ import annotations
 
-import logging
 import sys
 
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from src.experiments.runner import ExperimentError, run_experiment
-
-log = logging.getLogger("run_experiment")
+from src.experiments.runner import run_cli, run_experiment
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
@@ -30,11 +29,9 @@ def main(cfg: DictConfig) -> None:
     config = OmegaConf.to_container(cfg, resolve=True)
     config.pop("hydra", None)
     torch.set_flush_denormal(True)  # denormals make CPU convolutions crawl
-    try:
-        run_experiment(config, raise_on_failure=True)
-    except ExperimentError as e:
-        log.error("%s", e)
-        sys.exit(1)
+    status = run_cli(run_experiment, config, raise_on_failure=True)
+    if status:
+        sys.exit(status)
 
 
 if __name__ == "__main__":

@@ -6,14 +6,17 @@
     <out>/runs/<run>/            steps.csv, overlay_first.png, overlay_final.png, summary.json
     <out>/curves/<series>_n<N>.csv    mean ± std normalized MSE per step (rewritten after every run)
     <out>/figures/nmse.png       the curves, plotted at the end
-    <out>/metrics.json           results[series][N] (rewritten after every run)
+    <out>/metrics.json           results[series][N] (written first, rewritten after every run)
+
+The folder is the run's own: a run takes a folder that is absent or empty, or one a run wrote before, which
+its metrics.json (written before anything else) shows; DVC's .gitignore may sit beside. Any other folder is
+refused before anything in it changes, and a run only ever replaces the names above, inside its folder.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import re
 import shutil
@@ -22,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from src.data.atomic import write_json, write_png, write_text
+from src.data.atomic import LoadError, read_json, write_json, write_png, write_text
 from src.experiments.metrics import robot_silhouette
 from src.rig.base import Frame
 
@@ -31,7 +34,10 @@ STEP_FIELDS = ["run", "series", "variant", "condition", "n_modules", "posture", 
                "tip_error_plane_mm", "tip_error_depth_mm", "iou_mean",
                "iou_modules", "channels_found", "channels_filled", "volts", "v_hat", "perception_ms",
                "reconstruct_ms", "predict_ms", "compute_ms", "rig_ms"]
+# metrics.json last: a reset cut short still leaves the folder known as a run's
 OWNED = ("config.yaml", "targets", "steps.csv", "runs", "curves", "figures", "metrics.json")
+BESIDE = (".gitignore",)  # DVC lists an evaluate stage's outs there: neither a run's nor removed by one
+LEFTOVER = re.compile(r"\.(?:" + "|".join(re.escape(n) for n in OWNED) + r")\..+\.tmp")  # a killed atomic write
 
 TARGET_RGB = np.array([220, 40, 40], np.float32)
 ACTUAL_RGB = np.array([40, 70, 220], np.float32)
@@ -52,6 +58,10 @@ def overlay_image(target: Frame, current: Frame) -> np.ndarray:
     out[c & ~t] = ACTUAL_RGB
     out[t & c] = (TARGET_RGB + ACTUAL_RGB) / 2
     return out.astype(np.uint8)
+
+
+class OutputFolderError(ValueError):
+    """out_dir is not a folder this runner may write into (it holds what no run wrote)."""
 
 
 class CsvAppender:
@@ -80,15 +90,46 @@ class ExperimentOutputs:
         self.root = Path(out_dir)
         self.steps = None
 
-    def reset(self) -> None:
-        """Remove this experiment's previous outputs (only the names it owns: other files stay)."""
-        for name in OWNED:
-            path = self.root / name
-            if path.is_dir():
-                shutil.rmtree(path)
-            elif path.exists():
-                path.unlink()
+    def check_own(self) -> None:
+        """Refuse (`OutputFolderError`, one line) a folder that is not this runner's to replace; changes nothing."""
+        root = self.root
+        if not root.exists():
+            return
+        if not root.is_dir():
+            raise OutputFolderError(f"out_dir {root}: is a file, not a folder")
+        names = sorted(p.name for p in root.iterdir() if p.name not in BESIDE and not LEFTOVER.fullmatch(p.name))
+        foreign = [n for n in names if n not in OWNED]
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            raise OutputFolderError(f"out_dir {root} holds {shown}, which no experiment run wrote: a run writes only "
+                                    f"into a fresh or empty folder, or one a run wrote before; give another out_dir")
+        if names and not self.written_by_a_run():
+            raise OutputFolderError(f"out_dir {root} holds {', '.join(names)} but no metrics.json of an experiment "
+                                    f"run, so nothing shows a run wrote them: give another out_dir")
+
+    def written_by_a_run(self) -> bool:
+        """Whether the folder's metrics.json is one an experiment run wrote."""
+        path = self.root / "metrics.json"
+        if not path.is_file():
+            return False
+        try:
+            metrics = read_json(path, "experiment metrics")
+        except LoadError:
+            return False
+        return isinstance(metrics, dict) and isinstance(metrics.get("experiment"), str) and "runs_planned" in metrics
+
+    def reset(self, metrics: dict) -> None:
+        """Take the folder (`check_own`) and replace a previous run's outputs with `metrics` (the experiment's
+        metrics.json before its first run), written first. Only the names it owns go, and only inside the folder."""
+        self.check_own()
         self.root.mkdir(parents=True, exist_ok=True)
+        leftovers = [p for p in self.root.iterdir() if LEFTOVER.fullmatch(p.name)]
+        for path in [self.root / name for name in OWNED] + leftovers:
+            if path.is_symlink() or path.is_file():
+                path.unlink()  # a link goes, never what it points to
+            elif path.is_dir():
+                shutil.rmtree(path)
+        self.write_metrics(metrics)
         self.steps = CsvAppender(self.root / "steps.csv", STEP_FIELDS)
 
     def write_config(self, cfg: dict) -> None:
@@ -119,7 +160,7 @@ class ExperimentOutputs:
 
     def read_run_summary(self, run_id: str) -> dict | None:
         path = self.run_dir(run_id) / "summary.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path, f"summary of run {run_id}") if path.is_file() else None
 
     def write_curves(self, curves: dict[tuple[str, int], dict]) -> list[Path]:
         paths = []

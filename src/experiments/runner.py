@@ -10,8 +10,12 @@ The image metric's floor under a condition (`condition_floor_nmse`) is that capt
 load the target's own voltages, captured once more after the run. One run = one
 (variant, condition, N, posture, trial). Its steps go to disk as
 they are produced, then its summary, then MLflow (a child of the experiment's run). A run that ends
-on a module-count mismatch or an unusable target is recorded as failed and the experiment goes on;
-anything else (Ctrl-C, a rig fault) stops the experiment with the rig vented.
+on a module-count mismatch, an unusable target or non-finite predicted voltages is recorded as failed and
+the experiment goes on; anything else (Ctrl-C, SIGTERM, a rig fault, a failed write) stops the experiment with
+the rig vented, metrics.json saying where (`interrupted`) and one line in the log.
+
+The output folder is the experiment's own (src/experiments/outputs.py): a folder holding anything a run did
+not write is refused before any model loads, and only a run's own names inside it are ever replaced.
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ import contextlib
 import dataclasses
 import logging
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +37,7 @@ from src.config import deep_merge
 from src.control import ModuleCountError, TargetError, VisualController, build_controller, run_episode
 from src.control.loop import StepRecord, vent_quietly
 from src.control.perception import MissingViewError
+from src.data.atomic import LoadError, first_line
 from src.experiments import metrics as M
 from src.experiments import plots
 from src.experiments.outputs import ExperimentOutputs, safe_name
@@ -49,6 +56,10 @@ EXP_KEYS = {"name", "title", "module_counts", "postures", "trials", "variants", 
 
 class ExperimentError(RuntimeError):
     """The experiment finished but some runs failed (their errors are in metrics.json)."""
+
+
+class NonFiniteError(RuntimeError):
+    """A controller asked for non-finite voltages: the run stops (the step before held the robot)."""
 
 
 @dataclass(frozen=True)
@@ -77,13 +88,30 @@ def _count(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 1
 
 
+def _path_value(cfg: dict, key: str, absent: str | None) -> None:
+    """A path setting: a non-empty string; null only where it may be absent (`absent` says what null means)."""
+    section, _, name = key.rpartition(".")
+    value = (cfg[section] if section else cfg).get(name)
+    if value is None and absent is not None:
+        return
+    if not isinstance(value, str) or not value.strip():
+        hint = f"give a PATH or leave it null ({absent})" if absent is not None else "give a PATH"
+        what = "not given" if value is None else "empty" if isinstance(value, str) else "not a path"
+        raise ValueError(f"{key}: {what} ({value!r}); {hint}")
+
+
 def validate(cfg: dict) -> None:
-    """Fail early, naming the field, on anything a run would trip over later."""
+    """Fail early, naming the field, on anything a run would trip over later. An empty list or string is refused
+    where a value is expected: only null (or a key not given) means absent."""
     exp = cfg["exp"]
     where = f"exp {exp.get('name')!r}"
     missing, unknown = EXP_KEYS - {"title"} - set(exp), set(exp) - EXP_KEYS
     if missing or unknown:
         raise ValueError(f"{where}: missing keys {sorted(missing)}, unknown keys {sorted(unknown)}")
+    if not isinstance(exp["name"], str) or not safe_name(exp["name"]):
+        raise ValueError(f"exp.name: expected a name, got {exp['name']!r}")
+    if "title" in exp and exp["title"] is not None and (not isinstance(exp["title"], str) or not exp["title"].strip()):
+        raise ValueError(f"{where}: title is empty ({exp['title']!r}); give one or leave it out")
     counts = exp["module_counts"]
     if not counts or any(isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 5 for n in counts):
         raise ValueError(f"{where}: module_counts must be 1..5, got {counts!r}")
@@ -98,7 +126,9 @@ def validate(cfg: dict) -> None:
         raise ValueError(f"{where}: no controller variants")
     chosen = cfg.get("variants")
     if chosen is not None and (isinstance(chosen, str) or not chosen or set(chosen) - set(exp["variants"])):
-        raise ValueError(f"variants: {chosen!r} must name some of {where}'s variants ({sorted(exp['variants'])})")
+        what = "an empty list" if chosen in ([], "") else repr(chosen)
+        raise ValueError(f"variants: {what}; name some of the variants of {where} ({sorted(exp['variants'])}) or "
+                         "leave it null (all)")
     if NOMINAL not in (exp["conditions"] or {}):  # targets are captured, and every condition compared, there
         raise ValueError(f"{where}: conditions must include nominal: {{}} (got {sorted(exp['conditions'] or {})})")
     for name, cond in exp["conditions"].items():
@@ -106,6 +136,9 @@ def validate(cfg: dict) -> None:
         if bad:
             raise ValueError(f"{where}: condition {name!r} has unknown keys {sorted(bad)} "
                              f"(expected {sorted(CONDITION_KEYS)})")
+        for key, value in (cond or {}).items():  # an empty change would run the condition as nominal, unsaid
+            if value is not None and not value and value != 0:
+                raise ValueError(f"{where}: conditions.{name}.{key} is empty ({value!r}); give it or leave it null")
     drop = exp["mask_drop"]
     if drop is not None and (not isinstance(drop, dict) or drop.get("channel") not in MUSCLES):
         raise ValueError(f"{where}: mask_drop must be null or {{channel: left|center|right}}, got {drop!r}")
@@ -114,9 +147,20 @@ def validate(cfg: dict) -> None:
                     ("perception", lambda v: v in (None, "learned", "oracle"))):
         if not ok(cfg[key]):
             raise ValueError(f"{key}: invalid value {cfg[key]!r}")
+    _path_value(cfg, "models_dir", None)
+    _path_value(cfg, "out_dir", f"reports/experiments/{exp['name']}/")
     target = cfg["target"]
-    if target["image"] and target["voltages"]:
+    _path_value(cfg, "target.image", "the experiment's postures")
+    _path_value(cfg, "target.labels", "no ground truth for the image")
+    if target["voltages"] is not None:
+        if isinstance(target["voltages"], list) and not target["voltages"]:
+            raise ValueError("target.voltages: an empty list; give [[v_L, v_C, v_R], ...] (one triple per module "
+                             "from the base) or leave it null (the experiment's postures)")
+        user_voltages(target["voltages"], float(cfg["rig"]["v_max"]))  # its own checks, before any model loads
+    if target["image"] is not None and target["voltages"] is not None:
         raise ValueError("target: give target.image or target.voltages, not both")
+    if target.get("labels") is not None and target["image"] is None:
+        raise ValueError("target.labels: the label map of target.image, which is null; give both or neither")
 
 
 # --- rigs ----------------------------------------------------------------------------------------
@@ -273,6 +317,10 @@ class RunRecorder:
         self.outputs.steps.append(row)
         self.rows.append(row)
         self.last_frame = f
+        if res is not None and res.v_hat is not None and not np.isfinite(res.v_hat).all():
+            # control_update held the voltages; a controller that reads NaN once reads it every step
+            raise NonFiniteError(f"step {rec.step}: controller {self.spec.variant!r} estimated non-finite "
+                                 f"voltages ({_fmt(res.v_hat)}); run stopped, rig vented")
 
     def summary(self, status: str, error: str = "", probe_captures: int = 0, wall_s: float = 0.0,
                 condition_mse: float | None = None, scene_nmse: float | None = None) -> dict:
@@ -346,11 +394,13 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
             # a load changes the shape at the target's own voltages, and an image metric cannot go below that:
             # measure it with the target's own voltages, after the run
             condition_mse = M.image_mse(scored.frame.image, rig.step(target.volts).image)
-    except (ModuleCountError, TargetError, MissingViewError) as e:
+    except (ModuleCountError, TargetError, MissingViewError, NonFiniteError) as e:
         status, error = "failed", str(e)
         log.error("run %s failed: %s", spec.run_id, e)
     except BaseException as e:  # Ctrl-C, SIGTERM, a rig fault: keep a record, then stop the experiment
-        summary = recorder.summary("interrupted", f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
+        vent_quietly(rig)  # before the record: the pressure cannot wait, the record can
+        summary = recorder.summary("interrupted", _cause(e), wall_s=time.perf_counter() - t0)
+        summary["interrupted_at_step"] = len(recorder.rows)  # the step under way (its rows hold the ones done)
         outputs.write_run_summary(spec.run_id, summary)
         raise
     finally:
@@ -409,10 +459,10 @@ def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[tu
                                                                                   Frame | None]]:
     """(N, posture, hidden volts or None, target frame or None) for every target of the experiment."""
     exp, target, v_max = cfg["exp"], cfg["target"], float(cfg["rig"]["v_max"])
-    if target["voltages"]:
+    if target["voltages"] is not None:
         volts = user_voltages(target["voltages"], v_max)
         return [(len(volts), CUSTOM, volts, None)]
-    if target["image"]:
+    if target["image"] is not None:
         frame = image_frame(target["image"], target.get("labels"))
         camera = (cfg["rig"]["sim"] if cfg["rig"]["kind"] == "emulated" else cfg["rig"]).get("camera") or {}
         size = (camera.get("height"), camera.get("width"))
@@ -493,49 +543,118 @@ def with_side_view(cfg: dict) -> dict:
                      "experiment without that variant")
 
 
+class Progress:
+    """Where the experiment is, for the line and the record a stop leaves."""
+
+    def __init__(self, planned: int) -> None:
+        self.planned, self.where, self.run, self.index = planned, "starting", None, 0
+
+    def at(self, where: str) -> None:
+        self.where, self.run = where, None
+
+    def running(self, spec: RunSpec, index: int) -> None:
+        self.where, self.run, self.index = "running", spec, index
+
+
+def _cause(error: BaseException) -> str:
+    """What stopped a run or the experiment, as metrics.json says it."""
+    text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+    if isinstance(error, SystemExit) and error.code == 128 + signal.SIGTERM:
+        text += " (SIGTERM)"
+    return text
+
+
+def _record_stop(error: BaseException, progress: Progress, pool: RigPool, outputs: ExperimentOutputs,
+                 metrics_of: Callable[[list[dict]], dict], summaries: list[dict]) -> None:
+    """Vent, then put the stop in metrics.json (the run under way among the failed ones) and say it in one line."""
+    pool.close()  # vents and closes; a run under way has vented already
+    stopped = None
+    if progress.run is not None:
+        with contextlib.suppress(LoadError):
+            stopped = outputs.read_run_summary(progress.run.run_id)
+    step = stopped.get("interrupted_at_step") if stopped else None
+    metrics = metrics_of(summaries + ([stopped] if stopped else []))
+    metrics["interrupted"] = {"error": _cause(error), "during": progress.where,
+                              "run": progress.run.run_id if progress.run else None, "step": step}
+    saved = f"results so far in {outputs.root}/"
+    try:
+        outputs.write_metrics(metrics)
+    except OSError as e:  # the stop itself may be a full disk; the line still has to come
+        saved = f"metrics.json not written ({e})"
+    at = f"at step {step} of run {progress.run.run_id} [{progress.index}/{progress.planned}]" \
+        if progress.run is not None else f"while {progress.where}"
+    if isinstance(error, KeyboardInterrupt | SystemExit):
+        log.warning("interrupted %s: rig vented, %s", at, saved)
+    else:
+        log.error("stopped %s (%s): rig vented, %s", at, first_line(error), saved)
+
+
+@contextlib.contextmanager
+def _recording_stops(progress: Progress, pool: RigPool, outputs: ExperimentOutputs,
+                     metrics_of: Callable[[list[dict]], dict], summaries: list[dict]) -> Iterator[None]:
+    """Whatever stops the experiment inside: vent, record it (`_record_stop`), let it go on."""
+    try:
+        yield
+    except BaseException as e:
+        _record_stop(e, progress, pool, outputs, metrics_of, summaries)
+        raise
+
+
 def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_rig,
                    raise_on_failure: bool = False) -> dict:
     """Run `cfg` (the composed conf/config.yaml as a dict); returns what metrics.json holds."""
     validate(cfg)
     exp, t_start = cfg["exp"], time.perf_counter()
-    out = Path(cfg["out_dir"]) if cfg.get("out_dir") else Path("reports/experiments") / exp["name"]
+    out = Path(cfg["out_dir"]) if cfg["out_dir"] is not None else Path("reports/experiments") / exp["name"]
+    outputs = ExperimentOutputs(out)
+    outputs.check_own()  # before any model loads: a refused folder costs nothing
     v_max = float(cfg["rig"]["v_max"])
     drop = MUSCLES.index(exp["mask_drop"]["channel"]) if exp["mask_drop"] else None
     cache: dict = {}
     chosen = cfg.get("variants") or list(exp["variants"])  # `variants=[paper]` runs only those
-    controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
-                                          perception=cfg["perception"], drop_channel=drop, cache=cache)
-                   for name, variant in exp["variants"].items() if name in chosen}
-    two_view = [name for name, c in controllers.items() if getattr(c.perception, "uses_side", False)]
-    if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("variants") is None:
-        log.warning("rig=%s has one camera: leaving out the two-view variants %s (name variants=[...] to choose)",
-                    cfg["rig"]["kind"], two_view)
-        controllers = {name: c for name, c in controllers.items() if name not in two_view}
-    elif two_view:
-        cfg = with_side_view(cfg)  # every variant sees the side camera (asked for by name on one camera: says why not)
-    gains = {name: c.gain for name, c in controllers.items()}  # K in effect (a learned variant: its checkpoint's)
-    targets = plan_targets(cfg, controllers)
-    # only now, with the whole configuration checked, do earlier results make way
-    outputs = ExperimentOutputs(out)
-    outputs.reset()
-    outputs.write_config(cfg)
+    try:
+        controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
+                                              perception=cfg["perception"], drop_channel=drop, cache=cache)
+                       for name, variant in exp["variants"].items() if name in chosen}
+        two_view = [name for name, c in controllers.items() if getattr(c.perception, "uses_side", False)]
+        if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("variants") is None:
+            log.warning("rig=%s has one camera: leaving out the two-view variants %s (name variants=[...] to "
+                        "choose)", cfg["rig"]["kind"], two_view)
+            controllers = {name: c for name, c in controllers.items() if name not in two_view}
+        elif two_view:
+            cfg = with_side_view(cfg)  # every variant sees the side camera (named on one camera: says why not)
+        gains = {name: c.gain for name, c in controllers.items()}  # K in effect (a learned variant: its checkpoint's)
+        targets = plan_targets(cfg, controllers)
+    except (KeyboardInterrupt, SystemExit):
+        log.warning("interrupted before the first run: no rig opened, %s untouched", out)
+        raise
     conditions = list(exp["conditions"])
     trials = int(exp["trials"])
     planned = len(targets) * len(conditions) * trials * len(controllers)
+
+    def metrics_of(summaries: list[dict]) -> dict:
+        return experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start, gains)
+
+    # only now, with the whole configuration checked, do earlier results make way; metrics.json comes first
+    outputs.reset(metrics_of([]))
+    outputs.write_config(cfg)
     tracking = bool(cfg["tracking"])
     summaries: list[dict] = []
     log.info("experiment %s: %d runs (%d targets x %d conditions x %d trials x %d variants), %d steps each, "
              "rig=%s -> %s", exp["name"], planned, len(targets), len(conditions), trials, len(controllers),
              cfg["steps"], cfg["rig"]["kind"], out)
     parent_tags = {"exp": exp["name"], "rig": cfg["rig"]["kind"], "level": "experiment"}
-    with _tracking(tracking, f"experiments/{exp['name']}", exp["name"], tags=parent_tags) as parent:
+    # every capture of the experiment averages frames; data capture builds its rigs from conf/rig alone (1 frame)
+    pool = RigPool({**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}, exp["conditions"], rig_factory)
+    progress = Progress(planned)
+    # the stop is recorded (rig vented first) before MLflow closes its run: the later manager exits first
+    with _tracking(tracking, f"experiments/{exp['name']}", exp["name"], tags=parent_tags) as parent, \
+            _recording_stops(progress, pool, outputs, metrics_of, summaries):
         parent.log_params({"steps": cfg["steps"], "module_counts": exp["module_counts"], "postures": exp["postures"],
                            "trials": trials, "conditions": exp["conditions"], "variants": exp["variants"],
                            "mask_drop": exp["mask_drop"], "perception": cfg["perception"], "seed": cfg["seed"],
                            "initial_volts": cfg["initial_volts"], "target": cfg["target"],
                            "frames_per_capture": cfg["frames_per_capture"], "gains": gains})
-        # every capture of the experiment averages frames; data capture builds its rigs from conf/rig alone (1 frame)
-        pool = RigPool({**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}, exp["conditions"], rig_factory)
         try:
             for n in sorted({t[0] for t in targets}):
                 captured: list[tuple[int, Target]] = []
@@ -543,6 +662,7 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                 for p_index, (tn, posture, volts, frame) in enumerate(targets):
                     if tn != n:
                         continue
+                    progress.at(f"capturing target n{n}_{posture}")
                     if frame is None:
                         target = capture_target(pool.get(n, NOMINAL), posture, volts,
                                                 target_seed(cfg["seed"], n, p_index))
@@ -551,36 +671,33 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
                     outputs.write_target(n, posture, target.frame)
                     captured.append((p_index, target))
                 for c_index, condition in enumerate(conditions):
+                    progress.at(f"setting up condition {condition} for N = {n}")
                     rig = pool.get(n, condition)
                     for p_index, target in captured:
+                        progress.at(f"capturing target n{n}_{target.posture} under {condition}")
                         scored = scored_target(rig, cfg["rig"], exp["conditions"][condition] or {}, target,
                                                scored_seed(cfg["seed"], n, p_index, c_index))
                         for trial in range(trials):
                             for variant, controller in controllers.items():
                                 spec = RunSpec(variant, condition, n, target.posture, trial)
                                 seed = run_seed(cfg["seed"], n, p_index, trial, c_index)
-                                try:
-                                    summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed,
-                                                                seen, scored)
-                                except BaseException:  # the run recorded itself as interrupted: so does metrics.json
-                                    stopped = outputs.read_run_summary(spec.run_id)
-                                    outputs.write_metrics(experiment_metrics(
-                                        cfg, summaries + ([stopped] if stopped else []), planned,
-                                        time.perf_counter() - t_start, gains))
-                                    raise
+                                progress.running(spec, len(summaries) + 1)  # a stop records this run as interrupted
+                                summary, rows = execute_run(spec, target, controller, rig, cfg, outputs, seed,
+                                                            seen, scored)
                                 summaries.append(summary)
+                                progress.at("recording a run")
                                 log.info("[%d/%d] %s: nmse %s -> %s, tip error %s mm (%s, %.1f s)", len(summaries),
                                          planned, spec.run_id, rows[0]["nmse"] if rows else "-",
                                          summary["final_nmse"], summary["final_tip_error_mm"], summary["status"],
                                          summary["wall_s"])
-                                metrics = experiment_metrics(cfg, summaries, planned,
-                                                             time.perf_counter() - t_start, gains)
+                                metrics = metrics_of(summaries)
                                 outputs.write_metrics(metrics)
                                 outputs.write_curves(M.mean_curves(summaries))
                                 _track_run(parent, tracking, exp["name"], summary, rows, outputs, cfg)
         finally:
             pool.close()
-        metrics = experiment_metrics(cfg, summaries, planned, time.perf_counter() - t_start, gains)
+        progress.at("writing the results")
+        metrics = metrics_of(summaries)
         outputs.write_metrics(metrics)
         curves = M.mean_curves(summaries)
         outputs.write_curves(curves)
@@ -615,3 +732,37 @@ def _track_experiment(parent: Run | NoTracking, metrics: dict, curves: dict, out
     for path in (out / "metrics.json", out / "steps.csv", figure):
         if path is not None and path.exists():
             parent.log_artifact(path)
+
+
+# --- the command line ----------------------------------------------------------------------------
+EXIT_FAILED_RUNS, EXIT_REFUSED, EXIT_SIGINT = 1, 2, 130  # SIGTERM: 143, from SystemExit(128 + 15)
+
+
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # unwinds through the vents like Ctrl-C, as the rigs' own handler does
+
+
+def run_cli(main: Callable[..., object], *args: object, **kwargs: object) -> int:
+    """`main(*args, **kwargs)` as a command: its exit status, and one line instead of a traceback for what a lab can
+    act on. Runs that failed: 1 (metrics.json lists them). A refused value, folder or file, or a write that failed:
+    2, the line naming it. Ctrl-C: 130, SIGTERM: 143, after the runner's line saying where it stopped (both stop
+    the run even where the shell that started it ignores SIGINT, as in a background job)."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+                    signal.SIGTERM: signal.signal(signal.SIGTERM, _exit_on_sigterm)}
+    try:
+        main(*args, **kwargs)
+        return 0
+    except ExperimentError as e:
+        log.error("%s", e)
+        return EXIT_FAILED_RUNS
+    except KeyboardInterrupt:
+        return EXIT_SIGINT
+    except (ValueError, OSError) as e:  # the messages name the key, folder or file
+        log.debug("refused", exc_info=True)
+        log.error("%s", " ".join(line.strip() for line in str(e).splitlines() if line.strip()) or first_line(e))
+        return EXIT_REFUSED
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
