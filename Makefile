@@ -34,7 +34,8 @@ bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
 calibrate: venv      ## the sim's calibration figures against the paper's robot
 	python -m src.rig.sim calibrate
 
-mlflow-ui: venv      ## browse runs: http://127.0.0.1:5000 (localhost only; no background job workers)
+mlflow-ui: venv      ## browse runs: prints each experiment's runs page, then serves 127.0.0.1:5000 (no job workers)
+	python -m src.tracking_ui urls --store $(CURDIR)/mlflow.db --port 5000
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
 
 firmware-test:       ## host-compiled firmware protocol tests (also run by `make test` through pytest)
