@@ -215,9 +215,36 @@ def test_a_failed_write_stops_the_experiment_naming_the_file(tiny_models, tmp_pa
 
 
 def test_no_unchecked_image_writes_in_src():
-    known = {"src/rig/hardware.py", "src/analysis/mask_resolution.py"}  # not yet routed through write_image
     found = {p.relative_to(ROOT).as_posix() for p in (ROOT / "src").rglob("*.py") if "cv2.imwrite(" in p.read_text()}
-    assert found <= known, f"cv2.imwrite returns False instead of raising; use src.data.atomic: {found - known}"
+    assert not found, f"cv2.imwrite returns False instead of raising; use src.data.atomic: {found}"
+
+
+def test_no_torch_load_outside_the_checked_loader():
+    """Every checkpoint load goes through `load_torch`, which names the file and keeps weights_only=True."""
+    found = {p.relative_to(ROOT).as_posix() for p in (ROOT / "src").rglob("*.py")
+             if "torch.load(" in p.read_text()} - {"src/data/atomic.py"}
+    assert not found, f"torch.load outside src.data.atomic.load_torch: {found}"
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 truncated", b"not a zip at all"])
+def test_a_broken_mask_set_names_its_file(tmp_path, content):
+    from src.learning.maskset import load_maskset
+
+    path = tmp_path / "base.npz"
+    path.write_bytes(content)
+    with pytest.raises(LoadError, match=r"base\.npz: not a mask set") as e:
+        load_maskset(path)
+    assert "\n" not in str(e.value)
+
+
+def test_a_broken_resume_state_names_its_file(tmp_path):
+    from src.learning.train import _resume
+
+    path = tmp_path / "controller_paper.resume.pt"
+    path.write_bytes(b"PK\x03\x04 truncated")
+    model = torch.nn.Linear(2, 2)
+    with pytest.raises(LoadError, match=r"controller_paper\.resume\.pt: paper's resume state \(delete it"):
+        _resume(path, "fp", model, torch.optim.Adam(model.parameters()), "paper")
 
 
 # --- 4. every load names the file and the variant --------------------------------------------------------------
@@ -372,3 +399,17 @@ def test_the_command_says_where_it_stopped_in_one_line(tiny_models, tmp_path, si
     m = json.loads((out / "metrics.json").read_text())
     assert m["interrupted"]["run"] == RUN and m["interrupted"]["error"].startswith(
         "KeyboardInterrupt" if signum == signal.SIGINT else "SystemExit: 143 (SIGTERM)")
+
+
+def test_written_files_follow_the_umask_and_missing_folders_are_refused(tmp_path):
+    """Atomic writes are readable as any other file the user writes; the rig CLIs refuse a folder typo."""
+    from src.data.atomic import write_text
+
+    write_text(tmp_path / "a.json", "{}")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o666 & ~mask
+    for cli in (["src.rig.hardware", "--rig", "emulated", "snapshot"], ["src.rig.sim", "render"]):
+        done = subprocess.run([sys.executable, "-m", *cli, str(tmp_path / "no" / "x.png")], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and "does not exist" in done.stderr and not (tmp_path / "no").exists()

@@ -91,9 +91,9 @@ def sweep(step_v: float, frames: int, models: Path | None, seed: int = 0, figure
     if figure is not None:
         import cv2
 
-        Path(figure).parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(figure), cv2.resize(np.concatenate(rows, 0)[..., ::-1], None, fx=2, fy=2,
-                                            interpolation=cv2.INTER_NEAREST))
+        from src.data.atomic import write_image
+
+        write_image(figure, cv2.resize(np.concatenate(rows, 0), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST))
     return result
 
 

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from src.data.atomic import write_bytes
+from src.data.atomic import LoadError, first_line, write_bytes
 from src.rig.base import MUSCLES
 
 
@@ -56,10 +57,13 @@ def load_maskset(path: str | Path, unpack: bool = True) -> MaskSet:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: mask set not found (run `dvc repro` to build it)")
-    with np.load(path, allow_pickle=False) as z:
-        packed = z["masks"]
-        masks = np.unpackbits(packed, axis=-1).astype(bool) if unpack else packed
-        return MaskSet(masks, z["volts"], z["base"], z["ids"].tolist(), json.loads(str(z["meta"])))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            packed = z["masks"]
+            masks = np.unpackbits(packed, axis=-1).astype(bool) if unpack else packed
+            return MaskSet(masks, z["volts"], z["base"], z["ids"].tolist(), json.loads(str(z["meta"])))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:  # truncated, foreign, incomplete
+        raise LoadError(f"{path}: not a mask set ({first_line(e)})") from e
 
 
 def unpack(packed: np.ndarray) -> np.ndarray:

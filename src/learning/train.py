@@ -29,6 +29,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from src.data.atomic import load_torch
 from src.learning.maskset import MaskSet, load_maskset, unpack
 from src.learning.models import (
     Controller,
@@ -117,7 +118,7 @@ def _fingerprint(cfg: dict, data: Path) -> str:
 def _resume(path: Path | None, fingerprint: str, model: nn.Module, opt: torch.optim.Optimizer, name: str):
     if path is None or not path.is_file():
         return 0, []
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_torch(path, f"{name}'s resume state (delete it to start over)")
     if state.get("fingerprint") != fingerprint:
         log.info("%s: resume state is for another config or data set; starting over", path)
         return 0, []

@@ -27,7 +27,7 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from tqdm import tqdm
 
-from src.data.atomic import read_png
+from src.data.atomic import load_torch, read_png
 from src.perception.segmenter import build_segmenter, load_segmenter, save_segmenter
 
 log = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ def train_segmenter(
     fingerprint = _fingerprint(cfg, train_json)
     resume_path = Path(resume_path) if resume_path else None
     if resume_path and resume_path.is_file():
-        state = torch.load(resume_path, map_location=device, weights_only=True)
+        state = load_torch(resume_path, f"{out.name}'s resume state (delete it to start over)", device)
         if state.get("fingerprint") == fingerprint:
             model.load_state_dict(state["state_dict"])
             opt.load_state_dict(state["optimizer"])

@@ -27,11 +27,13 @@ import logging
 import signal
 import sys
 import time
+from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
 import serial
 
+from src.data.atomic import write_image
 from src.rig import protocol as P
 from src.rig.base import MUSCLES, Frame, Rig, RigError
 from src.rig.camera import CameraError, FrameSource, OpenCVCamera
@@ -518,20 +520,21 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("--seconds", type=float, default=None, help="settle time (default: the config's)")
     pp.add_argument("--out", default=None, help="save the captured frame as a PNG")
     args = ap.parse_args(argv)
+    out = getattr(args, "out", None)
+    if out is not None and not Path(out).parent.is_dir():  # before any air: a typo in the folder costs no pulse
+        ap.error(f"{out}: folder {Path(out).parent} does not exist")
     cfg = load_rig_config(args.rig, args.set)
     if cfg.get("kind") not in ("hardware", "emulated"):
         ap.error(f"--rig {args.rig} is not a hardware rig")
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         if args.cmd == "snapshot":
-            import cv2
-
             camera = OpenCVCamera.from_config(cfg["camera"])
             try:
                 image = camera.read()
             finally:
                 camera.close()
-            cv2.imwrite(args.out, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            write_image(args.out, image)
             result: dict = {"out": args.out, "size": [image.shape[1], image.shape[0]]}
         elif args.cmd == "pulse":
             if args.seconds is not None:
@@ -544,9 +547,7 @@ def main(argv: list[str] | None = None) -> int:
                 codes = rig.codes_for(applied)
                 frame = rig.step(applied)
             if args.out:
-                import cv2
-
-                cv2.imwrite(args.out, cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+                write_image(args.out, frame.image)
             result = {"volts": applied.tolist(), "codes": codes, "out": args.out}
         else:
             link, device = _open_link(cfg, None)
