@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-$(shell cat requirements.txt | cksum | cut -d' ' -f
 export PATH := $(BIN):$(PATH)
 export MUJOCO_GL ?= egl
 
-.PHONY: venv repro smoke test lint bench calibrate firmware-test mlflow-ui
+.PHONY: venv repro smoke test lint docs bench calibrate firmware-test mlflow-ui
 
 $(STAMP): requirements.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,9 @@ test: venv           ## the test suite (tiny profile, same code paths)
 
 lint: venv
 	ruff check src tests
+
+docs: venv           ## rewrite the README's headline table from reports/, check every figure the docs quote
+	python -m src.docs --write --check
 
 bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
 	python -m src.bench
