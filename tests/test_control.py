@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from src.control import ModuleCountError, TargetError, WholeBodyController, build_controller, run_episode
 from src.control.ibvs import BroydenIBVS, mask_features
@@ -29,7 +30,13 @@ def frames(clean_cfg):
 
 
 def constant(tmp_path: Path, v_hat, gain: float = 0.5, **kw) -> WholeBodyController:
-    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", v_hat, gain=gain))
+    """A controller that always estimates v_hat; a NaN estimate is put in after loading (a checkpoint holding
+    NaN weights is refused at load)."""
+    finite = np.isfinite(v_hat).all()
+    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", v_hat if finite else 0.0, gain=gain))
+    if not finite:
+        with torch.no_grad():
+            predictor.model.head[-1].bias.fill_(float("nan"))
     return WholeBodyController(ORACLE, predictor, **kw)
 
 

@@ -398,7 +398,7 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
         status, error = "failed", str(e)
         log.error("run %s failed: %s", spec.run_id, e)
     except BaseException as e:  # Ctrl-C, SIGTERM, a rig fault: keep a record, then stop the experiment
-        vent_quietly(rig)  # before the record: the pressure cannot wait, the record can
+        vent_quietly(rig)  # before recording it: the pressure cannot wait, the summary can
         summary = recorder.summary("interrupted", _cause(e), wall_s=time.perf_counter() - t0)
         summary["interrupted_at_step"] = len(recorder.rows)  # the step under way (its rows hold the ones done)
         outputs.write_run_summary(spec.run_id, summary)
