@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-$(shell cat requirements.txt | cksum | cut -d' ' -f
 export PATH := $(BIN):$(PATH)
 export MUJOCO_GL ?= egl
 
-.PHONY: venv repro smoke test lint docs bench calibrate firmware-test mlflow-ui
+.PHONY: venv repro smoke test test-fast lint docs bench calibrate firmware-test mlflow-ui
 
 $(STAMP): requirements.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,9 @@ smoke: venv          ## the same pipeline on the tiny smoke profile, in a scratc
 
 test: venv           ## the test suite (tiny profile, same code paths)
 	python -m pytest -q
+
+test-fast: venv      ## the suite without the end-to-end smoke pipeline (a few minutes)
+	python -m pytest -q -m "not slow"
 
 lint: venv
 	ruff check src tests

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 from pycocotools.coco import COCO
 
@@ -15,6 +16,7 @@ from src import smoke
 from src.config import ROOT, deep_merge, load_params
 
 
+@pytest.mark.slow
 def test_smoke_pipeline_runs_through_dvc(tmp_path):
     ws = smoke.run(tmp_path / "ws")
     summary = json.loads((ws / "data/capture/summary.json").read_text())
