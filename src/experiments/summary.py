@@ -23,6 +23,8 @@ NOAUG = "paper_noaug"
 OURS = "ours"  # canonical frames + near pairs + delta
 OURS_2VIEW = "ours_2view"  # ours + the side camera's silhouettes
 TOL = 0.1  # absolute normalized-MSE tolerance used by "comparable" and "≈"
+PAPER_N5_NMSE = 0.4  # the paper's 5-module final error (Fig. 5b)
+PAPER_REPEAT_NMSE = 0.33  # its 5-module twisted target over 5 trials (Fig. 6)
 
 
 # --- loading -------------------------------------------------------------------------------------
@@ -212,14 +214,17 @@ def paper_rows(exps: dict[str, dict | None], timings: dict) -> list[str]:
     rows = ["| what | paper | this rig, `paper` variant | criterion | verdict |", "|---|---|---|---|---|"]
     # 5-module final error
     n5, r5 = top(st, PAPER)
-    ok = None if r5 is None else r5["final_nmse_mean"] <= 0.4 + TOL
-    rows.append(f"| 5-module final error | NMSE ≈ 0.4 | {pm(r5)} over {r5['runs'] if r5 else 0} postures"
-                f"{_n_note(n5, st)} | mean ≤ 0.5 | {verdict(ok)} |")
+    line = round(PAPER_N5_NMSE + TOL, 3)  # one number for the test and the text
+    ok = None if r5 is None else r5["final_nmse_mean"] <= line
+    rows.append(f"| 5-module final error | NMSE ≈ {PAPER_N5_NMSE:g} | {pm(r5)} over {r5['runs'] if r5 else 0} postures"
+                f"{_n_note(n5, st)} | mean ≤ {line:g} | {verdict(ok)} |")
     # repeatability
     nr, rr = top(rep, PAPER)
-    ok = None if rr is None else (rr["final_nmse_mean"] <= 0.33 + TOL and rr["final_nmse_std"] <= 0.05)
-    rows.append(f"| 5-module twisted, 5 trials | 0.33 ± 0.01 | {pm(rr, nd=3)} over {rr['runs'] if rr else 0} runs"
-                f"{_n_note(nr, rep)} | mean ≤ 0.43 and std ≤ 0.05 | {verdict(ok)} |")
+    line, spread = round(PAPER_REPEAT_NMSE + TOL, 3), 0.05
+    ok = None if rr is None else (rr["final_nmse_mean"] <= line and rr["final_nmse_std"] <= spread)
+    rows.append(f"| 5-module twisted, 5 trials | {PAPER_REPEAT_NMSE:g} ± 0.01 | {pm(rr, nd=3)} over "
+                f"{rr['runs'] if rr else 0} runs{_n_note(nr, rep)} | mean ≤ {line:g} and std ≤ {spread:g} | "
+                f"{verdict(ok)} |")
     # convergence
     steps = {int(n): r["steps_to_90pct"] for n, r in (st["metrics"]["results"].get(PAPER, {}) if st else {}).items()}
     known = [s for s in steps.values() if s is not None]
