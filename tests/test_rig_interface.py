@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -62,6 +63,33 @@ def test_context_manager_vents_on_sigterm():
             os.kill(os.getpid(), signal.SIGTERM)
     assert np.array_equal(rig.sent[-1], np.zeros((2, 3)))
     assert signal.getsignal(signal.SIGTERM) is before  # handler restored
+
+
+class InterruptedVent(RecordingRig):
+    """A rig whose vent is on the wire when a second signal arrives (the operator presses Ctrl-C again)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(2)
+        self.signum = signum
+
+    def _send(self, volts: np.ndarray) -> None:
+        if not volts.any():
+            os.kill(os.getpid(), self.signum)
+            time.sleep(0.05)  # the serial write takes this long; an undeferred signal lands here
+        super()._send(volts)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_the_vent_waits_until_it_is_sent(signum):
+    rig = InterruptedVent(signum)
+    rig.apply(np.full((2, 3), 4.0))
+    previous = signal.signal(signal.SIGTERM, lambda s, f: (_ for _ in ()).throw(SystemExit(128 + s)))
+    try:
+        with pytest.raises((KeyboardInterrupt, SystemExit)):
+            rig.vent()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert len(rig.sent) == 2 and not rig.sent[-1].any() and not rig.volts.any()
 
 
 def test_module_count_is_checked():

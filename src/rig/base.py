@@ -7,10 +7,12 @@ exception, Ctrl-C, SIGTERM).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import threading
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import FrameType
 
@@ -117,10 +119,19 @@ class Rig(ABC):
         return self.capture()
 
     def vent(self) -> None:
-        """All muscles to 0 V."""
+        """All muscles to 0 V. A Ctrl-C or SIGTERM that comes meanwhile waits until the vent is sent (a second
+        Ctrl-C while the first one's vent is on the wire must not leave the robot pressurized), then raises."""
         zeros = np.zeros((self.n_modules, 3))
-        self._send(zeros)
-        self.volts = zeros
+        stop = None
+        with _signals_deferred():
+            try:
+                self._send(zeros)
+            except (KeyboardInterrupt, SystemExit) as e:  # arrived just before the signals were held back
+                stop = e
+                self._send(zeros)
+            self.volts = zeros
+        if stop is not None:
+            raise stop
 
     def close(self) -> None:
         try:
@@ -141,6 +152,29 @@ class Rig(ABC):
             if self._previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, self._previous_sigterm)
                 self._previous_sigterm = None
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM are noted, not acted on, until the block ends; then the handler they would have met
+    runs. (Python-level: blocking the signals at the OS would not do, as another thread may receive them.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT,
+                                                                                        signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)  # None: not set from Python
+        if caught:
+            handler = previous[caught[0]]
+            if callable(handler):
+                handler(caught[0], None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(caught[0])
 
 
 def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
