@@ -370,6 +370,27 @@ def test_a_stop_says_where_vents_and_leaves_metrics(tiny_models, tmp_path, caplo
         assert [f["run"] for f in m["failed_runs"]] == [RUN]
 
 
+def test_a_stop_while_mlflow_opens_its_run_is_recorded(tiny_models, tmp_path, monkeypatch, caplog):
+    """MLflow's first open of a store takes seconds (its schema): a Ctrl-C then is recorded like any other."""
+    import contextlib
+
+    from src.experiments import runner
+
+    @contextlib.contextmanager
+    def slow_store(*args, **kwargs):
+        raise KeyboardInterrupt
+        yield
+
+    monkeypatch.setattr(runner, "_tracking", slow_store)
+    out = tmp_path / "out"
+    with caplog.at_level(logging.INFO), pytest.raises(KeyboardInterrupt):
+        run_experiment(tiny(tiny_models, out))
+    assert [r.getMessage() for r in caplog.records if "rig vented" in r.getMessage()] == [
+        f"interrupted while opening the MLflow run: rig vented, results so far in {out}/"]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"]["during"] == "opening the MLflow run" and m["runs_finished"] == 0
+
+
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_the_command_says_where_it_stopped_in_one_line(tiny_models, tmp_path, signum, status):
     out = tmp_path / "out"

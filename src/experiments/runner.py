@@ -647,9 +647,13 @@ def run_experiment(cfg: dict, *, rig_factory: Callable[[dict, int], Rig] = make_
     # every capture of the experiment averages frames; data capture builds its rigs from conf/rig alone (1 frame)
     pool = RigPool({**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}, exp["conditions"], rig_factory)
     progress = Progress(planned)
-    # the stop is recorded (rig vented first) before MLflow closes its run: the later manager exits first
-    with _tracking(tracking, f"experiments/{exp['name']}", exp["name"], tags=parent_tags) as parent, \
-            _recording_stops(progress, pool, outputs, metrics_of, summaries):
+    progress.at("opening the MLflow run")
+    with contextlib.ExitStack() as stack:
+        with _recording_stops(progress, pool, outputs, metrics_of, summaries):  # a stop while MLflow opens
+            parent = stack.enter_context(_tracking(tracking, f"experiments/{exp['name']}", exp["name"],
+                                                   tags=parent_tags))
+        # the stop is recorded (rig vented first) before MLflow closes its run: the later manager exits first
+        stack.enter_context(_recording_stops(progress, pool, outputs, metrics_of, summaries))
         parent.log_params({"steps": cfg["steps"], "module_counts": exp["module_counts"], "postures": exp["postures"],
                            "trials": trials, "conditions": exp["conditions"], "variants": exp["variants"],
                            "mask_drop": exp["mask_drop"], "perception": cfg["perception"], "seed": cfg["seed"],
