@@ -10,11 +10,14 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
+
+T = TypeVar("T")
 
 
 class WriteError(OSError):
@@ -59,6 +62,13 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def require_folder(path: str | Path) -> None:
+    """Refuse (`WriteError`) an output whose folder does not exist: for a command that checks before its work
+    (`write_bytes` itself makes missing folders)."""
+    if not Path(path).parent.is_dir():
+        raise WriteError(f"{path}: folder {Path(path).parent} does not exist")
 
 
 def write_text(path: str | Path, text: str) -> None:
@@ -125,10 +135,21 @@ def load_torch(path: str | Path, what: str, device: Any = "cpu") -> dict:
     return ckpt
 
 
-def nonfinite_tensors(state: dict) -> list[str]:
-    """Names of the floating-point tensors of a state dict that hold NaN or inf (a diverged training)."""
+def require_finite(path: str | Path, what: str, state: dict) -> None:
+    """Refuse (`LoadError`) a state dict with NaN or inf weights (a diverged training): its outputs would be NaN."""
     import torch
 
-    return [name for name, t in state.items() if isinstance(t, torch.Tensor) and t.is_floating_point()
-            and not bool(torch.isfinite(t).all())]
+    bad = [name for name, t in state.items() if isinstance(t, torch.Tensor) and t.is_floating_point()
+           and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise LoadError(f"{path}: {what} holds non-finite weights ({len(bad)} tensors, first {bad[0]}); retrain it")
+
+
+def fit_checkpoint(path: str | Path, what: str, make: Callable[[], T]) -> T:
+    """`make()`, which builds the network a checkpoint describes and loads its state; a description or state that
+    does not fit raises `LoadError` naming the file."""
+    try:
+        return make()
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise LoadError(f"{path}: {what} does not fit its network ({first_line(e)})") from e
 

@@ -43,7 +43,7 @@ from src.experiments import plots
 from src.experiments.outputs import ExperimentOutputs, safe_name
 from src.experiments.targets import CUSTOM, Target, capture_target, image_frame, posture_volts, user_voltages
 from src.rig import Frame, Rig, make_rig
-from src.rig.base import MUSCLES
+from src.rig.base import MUSCLES, raise_on_sigterm
 from src.tracking import Run, mlflow_run
 
 log = logging.getLogger("experiment")
@@ -742,10 +742,6 @@ def _track_experiment(parent: Run | NoTracking, metrics: dict, curves: dict, out
 EXIT_FAILED_RUNS, EXIT_REFUSED, EXIT_SIGINT = 1, 2, 130  # SIGTERM: 143, from SystemExit(128 + 15)
 
 
-def _exit_on_sigterm(signum: int, frame: object) -> None:
-    raise SystemExit(128 + signum)  # unwinds through the vents like Ctrl-C, as the rigs' own handler does
-
-
 def run_cli(main: Callable[..., object], *args: object, **kwargs: object) -> int:
     """`main(*args, **kwargs)` as a command: its exit status, and one line instead of a traceback for what a lab can
     act on. Runs that failed: 1 (metrics.json lists them). A refused value, folder or file, or a write that failed:
@@ -754,7 +750,7 @@ def run_cli(main: Callable[..., object], *args: object, **kwargs: object) -> int
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
-                    signal.SIGTERM: signal.signal(signal.SIGTERM, _exit_on_sigterm)}
+                    signal.SIGTERM: signal.signal(signal.SIGTERM, raise_on_sigterm)}
     try:
         main(*args, **kwargs)
         return 0

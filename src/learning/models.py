@@ -11,18 +11,14 @@ predicts) copied from the data set they were trained on, and load with `weights_
 from __future__ import annotations
 
 import io
-from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from src.data.atomic import LoadError, first_line, load_torch, nonfinite_tensors, write_bytes
+from src.data.atomic import LoadError, fit_checkpoint, load_torch, require_finite, write_bytes
 from src.rig.base import MUSCLES
-
-T = TypeVar("T")
 
 
 # --- networks ------------------------------------------------------------------------------------
@@ -134,20 +130,8 @@ def _load(path: str | Path, kind: str, device: str | torch.device) -> dict:
         raise LoadError(f"{path}: not a {kind} checkpoint (meta.kind = {found!r})")
     if not isinstance(ckpt.get("state_dict"), dict):
         raise LoadError(f"{path}: {kind} checkpoint has no state_dict")
-    bad = nonfinite_tensors(ckpt["state_dict"])
-    if bad:  # a diverged training: its predictions would be NaN, and NaN volts hold the robot where it is
-        raise LoadError(f"{path}: {kind} checkpoint holds non-finite weights ({len(bad)} tensors, first "
-                        f"{bad[0]}); retrain it")
+    require_finite(path, f"{kind} checkpoint", ckpt["state_dict"])  # NaN volts would hold the robot where it is
     return ckpt
-
-
-def _restore(path: str | Path, kind: str, make: Callable[[], T]) -> T:
-    """`make()`, which builds the network a checkpoint's meta describes and loads its state; a meta or state that
-    does not fit names the file."""
-    try:
-        return make()
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise LoadError(f"{path}: {kind} checkpoint does not fit its network ({first_line(e)})") from e
 
 
 def build_predictor(meta: dict) -> VoltagePredictor:
@@ -175,7 +159,7 @@ class Controller:
             model.load_state_dict(ckpt["state_dict"])
             return cls(model, ckpt["meta"], device)
 
-        return _restore(path, "controller", make)
+        return fit_checkpoint(path, "controller checkpoint", make)
 
     @torch.inference_mode()
     def estimate(self, current: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
@@ -219,7 +203,7 @@ class MaskFiller:
             model.load_state_dict(ckpt["state_dict"])
             return cls(model, ckpt["meta"], device)
 
-        return _restore(path, "reconstructor", make)
+        return fit_checkpoint(path, "reconstructor checkpoint", make)
 
     @torch.inference_mode()
     def fill(self, masks: np.ndarray, found: np.ndarray, volts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
-from src.data.atomic import LoadError, first_line, load_torch, nonfinite_tensors, write_bytes
+from src.data.atomic import LoadError, first_line, fit_checkpoint, load_torch, require_finite, write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -131,16 +131,14 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
     ckpt = load_torch(path, "segmenter checkpoint", device)
     if not isinstance(ckpt.get("config"), dict) or not isinstance(ckpt.get("state_dict"), dict):
         raise LoadError(f"{path}: not a segmenter checkpoint (needs 'config' and 'state_dict')")
-    bad = nonfinite_tensors(ckpt["state_dict"])
-    if bad:  # a diverged training: every score would be NaN and no module would ever be found
-        raise LoadError(f"{path}: segmenter checkpoint holds non-finite weights ({len(bad)} tensors, first "
-                        f"{bad[0]}); retrain it")
-    try:
+    require_finite(path, "segmenter checkpoint", ckpt["state_dict"])  # NaN scores would find no module
+
+    def make() -> MaskRCNN:
         model = build_segmenter(ckpt["config"], initialize=False)
         model.load_state_dict(ckpt["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise LoadError(f"{path}: segmenter checkpoint does not fit its network ({first_line(e)})") from e
-    return model.to(device).eval(), ckpt["config"]
+        return model
+
+    return fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval(), ckpt["config"]
 
 
 def default_device() -> torch.device:

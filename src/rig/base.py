@@ -142,7 +142,7 @@ class Rig(ABC):
     # --- context manager: vent on every exit path --------------------------------------------
     def __enter__(self) -> Rig:
         if threading.current_thread() is threading.main_thread():
-            self._previous_sigterm = signal.signal(signal.SIGTERM, _raise_on_sigterm)
+            self._previous_sigterm = signal.signal(signal.SIGTERM, raise_on_sigterm)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -177,6 +177,7 @@ def _signals_deferred() -> Iterator[None]:
                 signal.raise_signal(caught[0])
 
 
-def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
-    # Turn SIGTERM into an exception so `with rig:` unwinds and vents, like Ctrl-C does.
+def raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
+    """A SIGTERM handler: SystemExit(143), so `with rig:` (and the runner's record of a stop) unwinds and vents,
+    like Ctrl-C does."""
     raise SystemExit(128 + signum)

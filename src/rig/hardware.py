@@ -27,15 +27,14 @@ import logging
 import signal
 import sys
 import time
-from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
 import serial
 
-from src.data.atomic import write_image
+from src.data.atomic import WriteError, require_folder, write_image
 from src.rig import protocol as P
-from src.rig.base import MUSCLES, Frame, Rig, RigError
+from src.rig.base import MUSCLES, Frame, Rig, RigError, raise_on_sigterm
 from src.rig.camera import CameraError, FrameSource, OpenCVCamera
 
 log = logging.getLogger(__name__)
@@ -520,13 +519,15 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("--seconds", type=float, default=None, help="settle time (default: the config's)")
     pp.add_argument("--out", default=None, help="save the captured frame as a PNG")
     args = ap.parse_args(argv)
-    out = getattr(args, "out", None)
-    if out is not None and not Path(out).parent.is_dir():  # before any air: a typo in the folder costs no pulse
-        ap.error(f"{out}: folder {Path(out).parent} does not exist")
+    if getattr(args, "out", None) is not None:
+        try:
+            require_folder(args.out)  # before any air: a typo in the folder costs no pulse
+        except WriteError as e:
+            ap.error(str(e))
     cfg = load_rig_config(args.rig, args.set)
     if cfg.get("kind") not in ("hardware", "emulated"):
         ap.error(f"--rig {args.rig} is not a hardware rig")
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    previous = signal.signal(signal.SIGTERM, raise_on_sigterm)
     try:
         if args.cmd == "snapshot":
             camera = OpenCVCamera.from_config(cfg["camera"])

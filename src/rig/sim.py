@@ -23,7 +23,7 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from src.data.atomic import WriteError, write_image  # noqa: E402
+from src.data.atomic import WriteError, require_folder, write_image  # noqa: E402
 from src.rig.base import Frame, Rig, RigError  # noqa: E402
 from src.rig.sim_model import build_mjcf  # noqa: E402
 
@@ -296,8 +296,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(calibrate(cfg), indent=2))
         return 0
     out = Path(args.out)
-    if not out.parent.is_dir():  # checked before the render: a typo in the folder costs no minute of MuJoCo
-        print(f"render: {out}: folder {out.parent} does not exist", file=sys.stderr)
+    try:
+        require_folder(out)  # before the render: a typo in the folder costs no minute of MuJoCo
+    except WriteError as e:
+        print(f"render: {e}", file=sys.stderr)
         return 2
     if args.volts == []:  # `--volts` with no values is not the demo pose
         print("render: --volts given without values (3 per module, or leave it out for the demo pose)",
