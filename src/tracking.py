@@ -117,13 +117,20 @@ def provenance_tags() -> dict[str, str]:
     return tags
 
 
+def mark_model_training(client, exp) -> bool:
+    """Tag an existing experiment that has no kind as model training (another kind is left alone)."""
+    if EXPERIMENT_KIND_TAG in (exp.tags or {}):
+        return False
+    client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING)
+    return True
+
+
 def ensure_experiment(client, name: str) -> str:
     """The experiment's id, created marked as model training, or marked now if it lacks a kind."""
     exp = client.get_experiment_by_name(name)
     if exp is None:
         return client.create_experiment(name, tags={EXPERIMENT_KIND_TAG: MODEL_TRAINING})
-    if EXPERIMENT_KIND_TAG not in (exp.tags or {}):
-        client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING)
+    mark_model_training(client, exp)
     return exp.experiment_id
 
 

@@ -28,8 +28,9 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
+from src import tracking
 from src.config import ROOT
-from src.tracking import EXPERIMENT_KIND_TAG, EXPERIMENT_PREFIX, MODEL_TRAINING, parent_run
+from src.tracking import EXPERIMENT_PREFIX, parent_run
 
 ML_MODE = "workflowType=machine_learning"  # the UI's "Model training" switch, as a query parameter
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -70,12 +71,7 @@ def project_experiments(client) -> list:
 
 def mark_model_training(client) -> int:
     """Tag every project experiment that has no kind as model training; the number tagged."""
-    n = 0
-    for e in project_experiments(client):
-        if EXPERIMENT_KIND_TAG not in e.tags:
-            client.set_experiment_tag(e.experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING)
-            n += 1
-    return n
+    return sum(tracking.mark_model_training(client, e) for e in project_experiments(client))
 
 
 def print_urls(store: str | Path, base: str) -> None:
@@ -148,15 +144,21 @@ def chromium() -> str | None:
     return None
 
 
-def screenshot(url: str, out: Path, browser: str | None = None, timeout_s: float = 120) -> Path:
-    """A PNG of `url` as headless Chromium renders it (a fresh profile: no remembered UI mode)."""
+def _headless(url: str, action: str, browser: str | None, timeout_s: float) -> str:
+    """Headless Chromium on `url` with a fresh profile (no remembered UI mode), doing `action`; its stdout."""
     browser = browser or chromium()
     if browser is None:
         raise FileNotFoundError("no chromium on PATH (Debian: apt-get install chromium)")
-    out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="chromium-") as profile:
-        subprocess.run([browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={out.resolve()}", url],
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout_s, check=True)
+        done = subprocess.run([browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", action, url],
+                              capture_output=True, text=True, timeout=timeout_s, check=True)
+    return done.stdout
+
+
+def screenshot(url: str, out: Path, browser: str | None = None, timeout_s: float = 120) -> Path:
+    """A PNG of `url` as headless Chromium renders it."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _headless(url, f"--screenshot={out.resolve()}", browser, timeout_s)
     if not out.is_file():
         raise RuntimeError(f"chromium wrote no screenshot of {url}")
     return out
@@ -164,13 +166,7 @@ def screenshot(url: str, out: Path, browser: str | None = None, timeout_s: float
 
 def page_html(url: str, browser: str | None = None, timeout_s: float = 120) -> str:
     """The page's DOM after headless Chromium ran its scripts: what a screenshot shows, as text to check."""
-    browser = browser or chromium()
-    if browser is None:
-        raise FileNotFoundError("no chromium on PATH (Debian: apt-get install chromium)")
-    with tempfile.TemporaryDirectory(prefix="chromium-") as profile:
-        out = subprocess.run([browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--dump-dom", url],
-                             capture_output=True, text=True, timeout=timeout_s, check=True)
-    return out.stdout
+    return _headless(url, "--dump-dom", browser, timeout_s)
 
 
 def experiment_screenshots(store: str | Path, experiment: str, out_dir: Path,
