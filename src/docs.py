@@ -54,14 +54,15 @@ def _metrics(reports: Path, experiment: str) -> dict:
 
 def headline_table(reports: Path) -> str:
     """The README's results table: final normalized MSE by N, the noise floor, and the N = 5 tip error."""
-    structural = _metrics(reports, "structural")
+    metrics = {experiment: _metrics(reports, experiment) for _, experiment, _ in HEADLINE_ROWS}  # each read once
+    structural = metrics["structural"]
     counts = [str(n) for n in structural["module_counts"]]
     postures = len(structural["postures"])
     lines = ["| final normalized MSE, mean over targets | " + " | ".join(f"N = {n}" for n in counts)
              + " | N = 5 tip error (depth part) |",
              "|---" * (len(counts) + 2) + "|"]
     for label, experiment, variant in HEADLINE_ROWS:
-        results = _metrics(reports, experiment)["results"][variant]
+        results = metrics[experiment]["results"][variant]
         cells = []
         for n in counts:
             r = results.get(n)
