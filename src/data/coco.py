@@ -59,6 +59,13 @@ def _bad_field(where: str, obj: dict, field: str, expected: str) -> LabelMeError
     return LabelMeError(f"{where}: {field} must be {expected}, {got}")
 
 
+def _check_optional(where: str, obj: dict, fields: tuple[tuple[str, type, str], ...]) -> None:
+    """Each (field, type, expected) that is present and not null must be of that type."""
+    for field, kind, expected in fields:
+        if obj.get(field) is not None and not isinstance(obj[field], kind):
+            raise _bad_field(where, obj, field, expected)
+
+
 def _is_int(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)  # JSON true is not a number
 
@@ -84,9 +91,7 @@ def _check_document(path: Path, doc: object) -> None:
     for field in ("imageWidth", "imageHeight"):
         if not _is_int(doc.get(field)) or doc[field] <= 0:
             raise _bad_field(where, doc, field, "a positive integer")
-    for field, kind, expected in (("imageData", str, "a base64 string or null"), ("flags", dict, "an object or null")):
-        if doc.get(field) is not None and not isinstance(doc[field], kind):
-            raise _bad_field(where, doc, field, expected)
+    _check_optional(where, doc, (("imageData", str, "a base64 string or null"), ("flags", dict, "an object or null")))
 
 
 def _check_shape(path: Path, index: int, shape: object) -> str:
@@ -104,14 +109,12 @@ def _check_shape(path: Path, index: int, shape: object) -> str:
             raise LabelMeError(f"{where}: points must hold finite numbers, got the point {_show(p)}")
     if shape.get("group_id") is not None and not _is_int(shape["group_id"]):
         raise _bad_field(where, shape, "group_id", "an integer or null")
-    for field, kind, expected in (
+    _check_optional(where, shape, (
         ("shape_type", str, "a string or null"),
         ("flags", dict, "an object or null"),
         ("description", str, "a string or null"),
         ("mask", str, "a base64-encoded PNG or null"),
-    ):
-        if shape.get(field) is not None and not isinstance(shape[field], kind):
-            raise _bad_field(where, shape, field, expected)
+    ))
     return where
 
 
