@@ -32,6 +32,7 @@ from tests.test_experiments_support import (
     RecordingSim,
     controller_meta,
     experiment_config,
+    tiny_overrides,
 )
 
 pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
@@ -66,8 +67,7 @@ def cli(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 def cli_overrides(models: Path, out: Path, *extra: str) -> list[str]:
-    return ["exp=structural", f"models_dir={models}", f"out_dir={out}", "perception=oracle", "steps=2",
-            "tracking=false", "exp.module_counts=[1]", "exp.postures=[rightward]", "variants=[paper]", *extra]
+    return tiny_overrides("structural", models, out, "variants=[paper]", *extra)
 
 
 # --- 1. the output folder is the run's own ---------------------------------------------------------------------

@@ -100,11 +100,14 @@ def tiny_models(tmp_path_factory) -> Path:
     return models
 
 
-def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
+def tiny_overrides(exp: str, models: Path, out: Path, *extra: str) -> list[str]:
     """A tiny, fast experiment: oracle perception, one N, one posture, 2 steps, no MLflow."""
-    return compose_config([f"exp={exp}", f"models_dir={models}", f"out_dir={out}", "perception=oracle",
-                           "steps=2", "tracking=false", "exp.module_counts=[1]", "exp.postures=[rightward]",
-                           "exp.trials=1", *extra])
+    return [f"exp={exp}", f"models_dir={models}", f"out_dir={out}", "perception=oracle", "steps=2", "tracking=false",
+            "exp.module_counts=[1]", "exp.postures=[rightward]", "exp.trials=1", *extra]
+
+
+def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
+    return compose_config(tiny_overrides(exp, models, out, *extra))
 
 
 def smoke_params(path: Path, models: Path, **evaluate) -> Path:
