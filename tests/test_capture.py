@@ -15,9 +15,9 @@ import pytest
 import yaml
 
 from src.config import ROOT, load_params
+from src.core import labels as L
 from src.data.atomic import read_png
 from src.data.capture import MANIFEST, grid_plan, pose_plan, read_manifest
-from src.rig import labels as L
 from src.stages.capture import run_capture
 
 

@@ -188,8 +188,8 @@ def test_ibvs_probe_stays_inside_the_voltage_range_with_a_large_probe(clean_cfg)
 
 def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp_path, clean_cfg):
     from src.config import deep_merge
+    from src.core import labels as L
     from src.perception.frames import FrameConfig
-    from src.rig import labels as L
 
     predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours_2view"))
     with pytest.raises(ValueError, match="canonical frame"):

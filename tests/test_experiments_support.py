@@ -15,10 +15,10 @@ import torch
 import yaml
 
 from src.config import ROOT, load_params
+from src.core import labels as L
+from src.core.labels import MUSCLES
 from src.experiments.config import compose_config
 from src.learning.models import Reconstructor, build_predictor, save_checkpoint
-from src.rig import labels as L
-from src.rig.base import MUSCLES
 from src.rig.sim import SimRig
 
 EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "exp").glob("*.yaml"))

@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
+from src.core import labels as L
 from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig, canonical_matrices, module_bases
 from src.perception.pipeline import OraclePerception, gt_module_masks
-from src.rig import labels as L
 
 H, W = 400, 300
 LENGTH, GAP = 60.0, 4.0

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from src.core import labels as L
 from src.perception.actuator_masks import order_masks
 from src.perception.extractor import (
     PatchConfig,
@@ -16,7 +17,6 @@ from src.perception.extractor import (
     square_windows,
 )
 from src.perception.pipeline import OraclePerception
-from src.rig import labels as L
 from src.rig.sim import SimRig
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from src.config import load_rig_config
+from src.core import labels as L
 from src.experiments.metrics import image_mse
-from src.rig import labels as L
 from src.rig.sim import SimRig, calibrate
 from src.rig.sim_model import CLOTH_RGBA, MUSCLE_RGBA
 

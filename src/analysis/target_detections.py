@@ -31,13 +31,13 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
     import torch
 
     from src.control.variants import learned_perception_choices
+    from src.core import labels as L
     from src.experiments.config import compose_config
     from src.experiments.runner import plan_targets, target_seed
     from src.experiments.targets import capture_target
     from src.perception.pipeline import ModuleDetector
     from src.perception.segmenter import default_device
     from src.perception.train import predict
-    from src.rig import labels as L
     from src.rig import make_rig
 
     cfg = compose_config(overrides)
@@ -75,8 +75,8 @@ def module_outline(labels: np.ndarray, module: int) -> np.ndarray:
     polygon its LabelMe annotation holds)."""
     import cv2
 
+    from src.core import labels as L
     from src.data.labelme import hull_polygon
-    from src.rig import labels as L
 
     mask = np.zeros(labels.shape, np.uint8)
     hull = hull_polygon(L.module_mask(labels, module))

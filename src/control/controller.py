@@ -17,10 +17,11 @@ import cv2
 import numpy as np
 
 from src.control.perception import FramePerception
+from src.core.labels import MUSCLES
 from src.learning.models import Controller, MaskFiller, control_update
 from src.perception.frames import FrameConfig
 from src.perception.pipeline import Observation
-from src.rig.base import MUSCLES, Frame, Rig
+from src.rig.base import Frame, Rig
 
 
 class TargetError(ValueError):

@@ -3,7 +3,7 @@
 Layout under the output directory:
 
     grid/  grid_00000.png ...        single-module images over the voltage grid
-           labels/grid_00000.png     ground-truth label maps (sim only, see src.rig.labels)
+           labels/grid_00000.png     ground-truth label maps (sim only, see src.core.labels)
            manifest.jsonl            one line per finished sample
     poses/ pose_n3_012.png + .json   whole-body images with LabelMe annotations beside them
            labels/...  manifest.jsonl

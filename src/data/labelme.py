@@ -11,8 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from src.rig import labels as L
-from src.rig.base import MUSCLES
+from src.core import labels as L
+from src.core.labels import MUSCLES
 
 LABELME_VERSION = "5.4.1"
 MIN_COMPONENT_PX = 4

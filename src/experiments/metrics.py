@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
+from src.core import labels as L
 from src.perception.extractor import background_color
-from src.rig import labels as L
 
 
 def image_mse(a: np.ndarray, b: np.ndarray) -> float:

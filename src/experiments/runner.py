@@ -37,13 +37,14 @@ from src.config import deep_merge
 from src.control import ModuleCountError, TargetError, VisualController, build_controller, run_episode
 from src.control.loop import StepRecord, vent_quietly
 from src.control.perception import MissingViewError
+from src.core.labels import MUSCLES
 from src.data.atomic import LoadError, first_line
 from src.experiments import metrics as M
 from src.experiments import plots
 from src.experiments.outputs import ExperimentOutputs, safe_name
 from src.experiments.targets import CUSTOM, Target, capture_target, image_frame, posture_volts, user_voltages
 from src.rig import Frame, Rig, make_rig
-from src.rig.base import MUSCLES, raise_on_sigterm
+from src.rig.base import raise_on_sigterm
 from src.tracking import Run, mlflow_run
 
 log = logging.getLogger("experiment")

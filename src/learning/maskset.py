@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from src.core.labels import MUSCLES
 from src.data.atomic import LoadError, first_line, write_bytes
-from src.rig.base import MUSCLES
 
 
 @dataclass

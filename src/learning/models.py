@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from src.core.labels import MUSCLES
 from src.data.atomic import LoadError, fit_checkpoint, load_torch, require_finite, write_bytes
-from src.rig.base import MUSCLES
 
 
 # --- networks ------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from src.core.labels import MUSCLES
 from src.data.atomic import load_torch
 from src.learning.maskset import MaskSet, load_maskset, unpack
 from src.learning.models import (
@@ -40,7 +41,6 @@ from src.learning.models import (
     reconstructor_input,
     save_checkpoint,
 )
-from src.rig.base import MUSCLES
 
 log = logging.getLogger(__name__)
 

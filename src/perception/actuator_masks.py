@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from src.rig.base import MUSCLES
+from src.core.labels import MUSCLES
 
 
 def _dedupe(masks: np.ndarray, order: np.ndarray, overlap: float) -> list[int]:

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import torch
 
+from src.core import labels as L
 from src.perception.actuator_masks import order_masks
 from src.perception.extractor import (
     PatchConfig,
@@ -29,7 +30,6 @@ from src.perception.extractor import (
 from src.perception.frames import FrameConfig, canonical_matrices, canonical_patches, keep_masks
 from src.perception.segmenter import default_device, load_segmenter
 from src.perception.train import predict
-from src.rig import labels as L
 
 
 @dataclass

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from src.rig.base import MUSCLES, Frame, Rig, RigError
+from src.rig.base import Frame, Rig, RigError
 
-__all__ = ["MUSCLES", "Frame", "Rig", "RigError", "make_rig"]
+__all__ = ["Frame", "Rig", "RigError", "make_rig"]
 
 
 def make_rig(rig_cfg: dict, n_modules: int) -> Rig:

@@ -18,9 +18,10 @@ from types import FrameType
 
 import numpy as np
 
+from src.core.labels import MUSCLES
+
 log = logging.getLogger(__name__)
 
-MUSCLES = ("left", "center", "right")  # channel order everywhere: as the camera sees them
 
 
 class RigError(RuntimeError):
@@ -32,7 +33,7 @@ class Frame:
     """One capture. `image` is the feedback image (what a controller sees, after any perturbation).
 
     Sim-only ground truth (None on hardware):
-      labels       HxW uint8 label map of `image` (see `src.rig.labels`), in the same pixel frame
+      labels       HxW uint8 label map of `image` (see `src.core.labels`), in the same pixel frame
       backbone_mm  (P, 3) backbone points from base to tip in world mm (z up, camera along +y)
     """
 

@@ -32,9 +32,10 @@ from typing import NoReturn
 import numpy as np
 import serial
 
+from src.core.labels import MUSCLES
 from src.data.atomic import WriteError, require_folder, write_image
 from src.rig import protocol as P
-from src.rig.base import MUSCLES, Frame, Rig, RigError, raise_on_sigterm
+from src.rig.base import Frame, Rig, RigError, raise_on_sigterm
 from src.rig.camera import CameraError, FrameSource, OpenCVCamera
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from src.rig import labels as L
+from src.core import labels as L
 
 _MUSCLE_COLORS = np.array([[230, 60, 60], [60, 180, 75], [60, 110, 230]], np.uint8)  # L, C, R
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from src.rig import labels as L
+from src.core import labels as L
 
 BASE_Z = 1.2  # m
 # Corner angles (deg, from +x): left and right in front, the center muscle behind, as the camera sees.

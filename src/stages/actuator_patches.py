@@ -23,6 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 from src.config import load_params
+from src.core import labels as L
+from src.core.labels import MUSCLES
 from src.data import atomic
 from src.data.capture import read_manifest
 from src.data.labelme import labelme_document, mask_polygons
@@ -30,8 +32,6 @@ from src.perception.extractor import PatchConfig, box_iou, crop_maps, extract_pa
 from src.perception.pipeline import gt_module_boxes
 from src.perception.segmenter import default_device, load_segmenter
 from src.perception.train import predict
-from src.rig import labels as L
-from src.rig.base import MUSCLES
 
 log = logging.getLogger("actuator_patches")
 

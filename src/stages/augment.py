@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from src.config import load_params
+from src.core import labels as L
 from src.data import atomic
 from src.data.capture import read_manifest
 from src.learning.augment import (
@@ -40,7 +41,6 @@ from src.perception.extractor import PatchConfig, crop_maps, extract_patches
 from src.perception.frames import FrameConfig, module_bases, principal_angle, warp_maps
 from src.perception.pipeline import ModuleDetector, gt_module_boxes
 from src.perception.segmenter import default_device
-from src.rig import labels as L
 
 log = logging.getLogger("augment")
 

@@ -21,13 +21,13 @@ import numpy as np
 from tqdm import tqdm
 
 from src.config import load_params
+from src.core.labels import MUSCLES
 from src.data import atomic
 from src.data.capture import read_manifest
 from src.perception.extractor import box_iou
 from src.perception.pipeline import LearnedPerception, gt_module_boxes, gt_patch_masks
 from src.perception.segmenter import default_device
 from src.perception.train import evaluate_coco
-from src.rig.base import MUSCLES
 
 log = logging.getLogger("evaluate_perception")
 

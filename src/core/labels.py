@@ -1,4 +1,6 @@
-"""Ground-truth label maps: one uint8 image per capture, one code per visible part.
+"""The robot's parts as every layer names them: the muscle order and the ground-truth label-map format.
+
+Label maps: one uint8 image per capture, one code per visible part.
 
     0                 background (cloth, frame)
     1 + 3*m + c       muscle c (0 left, 1 center, 2 right) of module m (0 = top module)
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+MUSCLES = ("left", "center", "right")  # channel order everywhere: as the camera sees them
 MAX_MODULES = 5
 PLATE = 32
 MOUNT = 62

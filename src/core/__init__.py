@@ -1,0 +1,1 @@
+"""What every layer shares and none owns: the robot's parts and their label format, the training loop."""
