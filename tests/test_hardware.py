@@ -17,7 +17,9 @@ from src.rig import Frame, RigError, make_rig
 from src.rig import protocol as P
 from src.rig.camera import CameraError, OpenCVCamera
 from src.rig.emulated import EmulatedDevice
-from src.rig.hardware import Calibration, HardwareRig, LinkError, SerialLink, channel_map
+from src.rig.hardware import HardwareRig
+from src.rig.hardware_config import Calibration, channel_map
+from src.rig.hardware_link import LinkError, SerialLink
 
 FAST = ["serial.boot_wait_s=0"]  # the emulated board does not reset when the port opens
 LSB = 5.0 / 1024  # one DAC step at vref 5 V

@@ -7,7 +7,7 @@ import json
 import cv2
 import numpy as np
 
-from src.rig.hardware import main
+from src.rig.hardware_cli import main
 
 
 def run(capsys, *argv: str) -> tuple[int, dict | str]:

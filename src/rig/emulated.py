@@ -23,7 +23,8 @@ import numpy as np
 
 from src.rig import protocol as P
 from src.rig.base import Frame
-from src.rig.hardware import HardwareRig, channel_map
+from src.rig.hardware import HardwareRig
+from src.rig.hardware_config import channel_map
 
 _U32 = 0xFFFFFFFF
 
@@ -67,17 +68,21 @@ class FirmwareModel:
 
     # --- the line handler (protocol.cpp: handle_line) -----------------------------------------
     def _handle_line(self, now_ms: int) -> None:
+        """One complete line. Long on purpose: one function like protocol.cpp's, to read side by side with it."""
         line = bytes(self.line)
         n = len(line)
+        # 1. Frame: "<payload>*HH" with exactly two hex digits after the last '*'.
         star = line.rfind(b"*")
         if star < 0 or n - star - 1 != 2:
             return self._error(None, "FORMAT")
         hex_digits = b"0123456789abcdefABCDEF"
         if line[star + 1] not in hex_digits or line[star + 2] not in hex_digits:
             return self._error(None, "FORMAT")
+        # 2. Checksum before anything in the payload is trusted.
         if P.crc8(line[:star]) != int(line[star + 1:], 16):
             return self._error(None, "CRC")
 
+        # 3. Tokens separated by single spaces.
         max_tokens = 2 + P.N_CHANNELS
         tokens = line[:star].split(b" ")
         empty = any(len(t) == 0 for t in tokens)
@@ -101,6 +106,7 @@ class FirmwareModel:
                 return self._error(seq, "FORMAT")
             args.append(value)
 
+        # 4. Argument count and range, then act. Nothing changes unless the request is answered OK.
         expected = {"A": P.N_CHANNELS, "S": 2, "W": 1}.get(cmd, 0)
         if len(args) != expected:
             return self._error(seq, "ARGS")
