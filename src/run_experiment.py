@@ -21,7 +21,8 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from src.experiments.runner import run_cli, run_experiment
+from src.experiments.runner import run_experiment
+from src.experiments.stops import run_cli
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")

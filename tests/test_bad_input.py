@@ -24,7 +24,8 @@ import torch
 from src.config import ROOT
 from src.data.atomic import LoadError, write_image
 from src.experiments.outputs import OWNED, ExperimentOutputs, OutputFolderError
-from src.experiments.runner import ExperimentError, run_cli, run_experiment
+from src.experiments.runner import ExperimentError, run_experiment
+from src.experiments.stops import run_cli
 from src.learning.models import build_predictor, save_checkpoint
 from src.rig import sim
 from tests.test_experiments_support import (
@@ -381,7 +382,7 @@ def test_a_stop_while_mlflow_opens_its_run_is_recorded(tiny_models, tmp_path, mo
         raise KeyboardInterrupt
         yield
 
-    monkeypatch.setattr(runner, "_tracking", slow_store)
+    monkeypatch.setattr(runner, "tracking_run", slow_store)
     out = tmp_path / "out"
     with caplog.at_level(logging.INFO), pytest.raises(KeyboardInterrupt):
         run_experiment(tiny(tiny_models, out))

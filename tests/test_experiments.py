@@ -315,7 +315,8 @@ def test_evaluate_reads_its_params_section(tmp_path, tiny_models):
 
 def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(monkeypatch, clean_cfg):
     from src.config import deep_merge
-    from src.experiments.runner import RigPool, WarpedFeedback
+    from src.experiments.conditions import RigPool
+    from src.rig.feedback import WarpedFeedback
 
     prompts, vented = [], []
 
@@ -365,7 +366,7 @@ def test_hardware_rig_prompts_for_each_set_up_and_warps_feedback_in_software(mon
 
 def test_scene_only_conditions_are_scored_against_the_target_seen_under_them(clean_cfg):
     from src.config import deep_merge
-    from src.experiments.runner import scored_target
+    from src.experiments.single_run import scored_target
     from src.experiments.targets import Target, capture_target
 
     affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
@@ -388,7 +389,7 @@ def test_scene_only_conditions_are_scored_against_the_target_seen_under_them(cle
 
 
 def test_a_conditions_feedback_affine_is_found_on_every_rig_kind(clean_cfg):
-    from src.experiments.runner import condition_feedback_affine
+    from src.experiments.conditions import condition_feedback_affine
 
     affine = {"tx_px": 15, "ty_px": 25, "rot_deg": 30, "ref_width_px": 1920}
     warped = {"scene": {"feedback_affine": affine}}
@@ -410,7 +411,7 @@ def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_modul
 
 
 def test_noise_streams_of_targets_and_runs_never_coincide():
-    from src.experiments.runner import run_seed, scored_seed, target_seed
+    from src.experiments.plan import run_seed, scored_seed, target_seed
 
     fronts = [target_seed(0, n, p) for n in range(1, 6) for p in range(10)]
     fronts += [scored_seed(0, n, p, c) for n in range(1, 6) for p in range(10) for c in range(8)]

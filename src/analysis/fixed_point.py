@@ -33,8 +33,9 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
     from src.control.loop import ModuleCountError, run_episode
     from src.control.variants import build_controller
     from src.experiments import metrics as M
+    from src.experiments.conditions import with_side_view
     from src.experiments.config import compose_config
-    from src.experiments.runner import run_seed, target_seed, with_side_view
+    from src.experiments.plan import run_seed, target_seed
     from src.experiments.targets import capture_target, posture_volts
     from src.rig import make_rig
 
@@ -89,8 +90,8 @@ def drift(variants: list[str], module_counts: list[int], postures: list[str], st
 
 
 def _structural_index(exp: dict, n: int, posture: str, fallback: int) -> int:
-    """The target's index in the structural experiment's plan (`runner.plan_targets`, N-major), which seeds its
-    noise streams (`runner.target_seed`, `runner.run_seed`): the target capture and the sensor noise are then the
+    """The target's index in the structural experiment's plan (`plan.plan_targets`, N-major), which seeds its
+    noise streams (`plan.target_seed`, `plan.run_seed`): the target capture and the sensor noise are then the
     ones of the experiment's run from 0 V."""
     if n in exp["module_counts"] and posture in exp["postures"]:
         return exp["module_counts"].index(n) * len(exp["postures"]) + exp["postures"].index(posture)

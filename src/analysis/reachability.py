@@ -60,9 +60,9 @@ def reachability(exp: str = "payload", condition: str = "payload", module_counts
                  max_evals: int = 400) -> dict:
     """{run: open-loop and best shape errors} for the experiment's targets under `condition` (sim only)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from src.experiments.conditions import condition_rig_config
     from src.experiments.config import compose_config
     from src.experiments.metrics import shape_errors_mm
-    from src.experiments.runner import condition_rig_config
     from src.experiments.targets import posture_volts
     from src.rig.sim import SimRig
 

@@ -33,7 +33,7 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
     from src.control.variants import learned_perception_choices
     from src.core import labels as L
     from src.experiments.config import compose_config
-    from src.experiments.runner import plan_targets, target_seed
+    from src.experiments.plan import plan_targets, target_seed
     from src.experiments.targets import capture_target
     from src.perception.pipeline import ModuleDetector
     from src.perception.segmenter import default_device

@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 
 from src.data.atomic import WriteError, require_folder, write_image  # noqa: E402
 from src.rig.base import Frame, Rig, RigError  # noqa: E402
+from src.rig.feedback import feedback_affine_matrix  # noqa: E402
 from src.rig.sim_model import build_mjcf  # noqa: E402
 
 
@@ -213,15 +214,6 @@ class SimRig(Rig):
         """
         words = [seed] if isinstance(seed, int) else list(seed)
         self._noise = {"front": np.random.default_rng(seed), "side": np.random.default_rng([*words, 1])}
-
-
-def feedback_affine_matrix(aff: dict, width: int, height: int) -> np.ndarray:
-    """Rotation about the image centre plus translation, given at `ref_width_px` and scaled."""
-    scale = width / float(aff.get("ref_width_px", 1920))
-    mat = cv2.getRotationMatrix2D((width / 2.0, height / 2.0), float(aff["rot_deg"]), 1.0)
-    mat[0, 2] += float(aff["tx_px"]) * scale
-    mat[1, 2] += float(aff["ty_px"]) * scale
-    return mat
 
 
 # --- calibration ------------------------------------------------------------------------------

@@ -20,7 +20,8 @@ import torch
 
 from src.config import load_params
 from src.experiments.config import compose_config
-from src.experiments.runner import run_cli, run_experiment
+from src.experiments.runner import run_experiment
+from src.experiments.stops import run_cli
 
 
 def stage_overrides(exp: str, params: dict, out: str) -> list[str]:
