@@ -9,12 +9,7 @@ gradient clipping, checkpoints that resume, and COCO bbox/segm AP on a val split
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
-import json
-import logging
-import math
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,10 +22,10 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from tqdm import tqdm
 
-from src.data.atomic import load_torch, read_png
+from src.core.training import config_fingerprint, load_resume, report, resume_state, run_steps, warmup_cosine
+from src.data.atomic import read_png
 from src.perception.segmenter import build_segmenter, load_segmenter, save_segmenter
 
-log = logging.getLogger(__name__)
 MIN_INSTANCE_PX = 8
 
 
@@ -120,18 +115,16 @@ def _collate(batch):
     return tuple(zip(*batch, strict=True))
 
 
-def lr_at(step: int, total: int, warmup: int, base: float, final_frac: float = 0.05) -> float:
-    """Linear warm-up, then cosine decay to `final_frac` of the base rate."""
-    if step < warmup:
-        return base * (0.1 + 0.9 * step / max(1, warmup))
-    t = (step - warmup) / max(1, total - warmup)
-    return base * (final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+WARMUP_START, FINAL_LR_FRAC = 0.1, 0.05  # the rate starts at 0.1 × lr and decays to 0.05 × lr
 
 
-def _fingerprint(cfg: dict, train_json: Path) -> str:
-    h = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode())
-    h.update(train_json.read_bytes())
-    return h.hexdigest()[:16]
+def _loader(ds: CocoInstances, cfg: dict, start: int) -> torch.utils.data.DataLoader:
+    """Batches drawn with replacement, seeded by the step they start at (a resumed run draws anew)."""
+    g = torch.Generator().manual_seed(int(cfg["seed"]) + start)
+    return torch.utils.data.DataLoader(
+        ds, batch_size=int(cfg["batch_size"]), sampler=torch.utils.data.RandomSampler(ds, replacement=True,
+        num_samples=10**9, generator=g), collate_fn=_collate, num_workers=int(cfg.get("workers", 0)),
+    )
 
 
 def train_segmenter(
@@ -158,61 +151,42 @@ def train_segmenter(
     model = build_segmenter(cfg).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 1e-4)))
-    total, warmup = int(cfg["iterations"]), int(cfg["warmup"])
-    start, history = 0, []
-    fingerprint = _fingerprint(cfg, train_json)
+    total, warmup, base_lr = int(cfg["iterations"]), int(cfg["warmup"]), float(cfg["lr"])
+    fingerprint = config_fingerprint(cfg, train_json)
     resume_path = Path(resume_path) if resume_path else None
-    if resume_path and resume_path.is_file():
-        state = load_torch(resume_path, f"{out.name}'s resume state (delete it to start over)", device)
-        if state.get("fingerprint") == fingerprint:
-            model.load_state_dict(state["state_dict"])
-            opt.load_state_dict(state["optimizer"])
-            start, history = int(state["step"]), list(state["history"])
-            log.info("resuming %s at step %d of %d", out.name, start, total)
-        else:
-            log.info("%s: resume state is for another config or dataset; starting over", resume_path)
-
-    g = torch.Generator().manual_seed(int(cfg["seed"]) + start)
-    loader = torch.utils.data.DataLoader(
-        ds, batch_size=int(cfg["batch_size"]), sampler=torch.utils.data.RandomSampler(ds, replacement=True,
-        num_samples=10**9, generator=g), collate_fn=_collate, num_workers=int(cfg.get("workers", 0)),
-    )
-    batches = iter(loader)
+    start, history = load_resume(resume_path, fingerprint, model, opt, out.name, device)
+    batches = iter(_loader(ds, cfg, start))
     model.train()
-    t0 = time.perf_counter()
-    load_s = 0.0
-    bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
-    for step in bar:
-        tl = time.perf_counter()
-        images, targets = next(batches)
-        load_s += time.perf_counter() - tl
-        images = [im.to(device) for im in images]
-        targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, total, warmup, float(cfg["lr"]))
+
+    def step(i: int, batch: tuple) -> dict:
+        images = [im.to(device) for im in batch[0]]
+        targets = [{k: v.to(device) for k, v in t.items()} for t in batch[1]]
         losses = model(images, targets)
         loss = sum(losses.values())
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"{out.name}: loss became {loss.item()} at step {step} ({losses})")
+            raise FloatingPointError(f"{out.name}: loss became {loss.item()} at step {i} ({losses})")
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, float(cfg.get("grad_clip", 10.0)))
         opt.step()
-        record = {"step": step + 1, "loss": loss.item(), **{k: v.item() for k, v in losses.items()},
+        record = {"step": i + 1, "loss": loss.item(), **{k: v.item() for k, v in losses.items()},
                   "lr": opt.param_groups[0]["lr"]}
         history.append(record)
-        bar.set_postfix(loss=f"{record['loss']:.3f}")
         if on_step:
-            on_step(step + 1, record)
-        if resume_path and ((step + 1) % int(cfg["checkpoint_every"]) == 0) and step + 1 < total:
-            save_segmenter(resume_path, model, cfg, {"optimizer": opt.state_dict(), "step": step + 1,
-                                                     "history": history, "fingerprint": fingerprint})
-    elapsed = time.perf_counter() - t0
+            on_step(i + 1, record)
+        return {"loss": f"{record['loss']:.3f}"}
+
+    def checkpoint(done: int) -> None:
+        save_segmenter(resume_path, model, cfg, resume_state(opt, done, history, fingerprint))
+
+    elapsed, load_s = run_steps(
+        opt, start, total, lambda i: warmup_cosine(i, total, base_lr, FINAL_LR_FRAC, warmup, WARMUP_START),
+        lambda i: next(batches), step, f"train {out.stem}",
+        int(cfg["checkpoint_every"]) if resume_path else 0, checkpoint if resume_path else None)
     save_segmenter(out, model, cfg, {"history": history})
     if resume_path:
         resume_path.unlink(missing_ok=True)
-    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
-            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "config": cfg}
+    return report(history, start, total, elapsed, load_s) | {"config": cfg}
 
 
 @torch.inference_mode()
