@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
+from src.core.training import config_fingerprint, load_resume, resume_state, run_steps, warmup_cosine
 from src.learning.augment import augment, module_geometry, select_captures
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.learning.models import (
@@ -178,6 +181,56 @@ def test_controller_train_round_trip_and_resume(tmp_path):
     assert nxt.min() >= 0 and nxt.max() <= 5
     metrics = evaluate_controller(ctrl, ms, np.arange(10), np.arange(10, 20))
     assert {"mae_volts", "mae_common_mode_volts", "mae_differential_volts", "anchor_dependence_volts"} <= set(metrics)
+
+
+def test_warmup_cosine_schedule_at_step_0_the_end_of_warm_up_and_the_last_step():
+    base = 1e-3
+    # the controller's: base / warmup at step 0, base at the last warm-up step, then a cosine to 0.02 × base
+    assert warmup_cosine(0, 100, base, 0.02, warmup=4) == pytest.approx(base / 4)
+    assert warmup_cosine(3, 100, base, 0.02, warmup=4) == pytest.approx(base)
+    assert warmup_cosine(4, 100, base, 0.02, warmup=4) == base
+    last = base * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * 95 / 96)))
+    assert warmup_cosine(99, 100, base, 0.02, warmup=4) == pytest.approx(last)
+    assert warmup_cosine(100, 100, base, 0.02, warmup=4) == pytest.approx(0.02 * base)
+    # the segmenter's: 0.1 × base at step 0, base where the cosine starts, 0.05 × base at its end
+    assert warmup_cosine(0, 50, base, 0.05, warmup=10, warmup_start=0.1) == pytest.approx(0.1 * base)
+    assert warmup_cosine(9, 50, base, 0.05, warmup=10, warmup_start=0.1) == pytest.approx(0.91 * base)
+    assert warmup_cosine(10, 50, base, 0.05, warmup=10, warmup_start=0.1) == base
+    assert warmup_cosine(50, 50, base, 0.05, warmup=10, warmup_start=0.1) == pytest.approx(0.05 * base)
+    # the reconstructor's: no warm-up
+    assert warmup_cosine(0, 10, base, 0.02) == base and warmup_cosine(9, 10, base, 0.02) > 0.02 * base
+
+
+def test_fingerprints_keep_their_values_so_old_resume_states_still_match(tmp_path):
+    data = tmp_path / "data.bin"
+    data.write_bytes(bytes(range(256)) * 5000)  # past the 1 MiB head the mask-set fingerprint reads
+    cfg = {"lr": 0.001, "seed": 0}
+    assert config_fingerprint(cfg, data, 1 << 20) == "2c23547a079f18ca"  # controller, reconstructor
+    assert config_fingerprint(cfg, data) == "491c5d82c784a989"  # segmenter: the whole COCO file
+    assert config_fingerprint(cfg | {"lr": 0.002}, data) != "491c5d82c784a989"
+
+
+def test_resume_state_is_refused_under_another_fingerprint(tmp_path):
+    torch.manual_seed(0)
+    model = torch.nn.Linear(2, 2)
+    opt = torch.optim.Adam(model.parameters())
+    path = tmp_path / "c.resume.pt"
+    save_checkpoint(path, model, {"kind": "controller"}, resume_state(opt, 3, [{"step": 2}], "aaaa"))
+    fresh = torch.nn.Linear(2, 2)
+    fresh_opt = torch.optim.Adam(fresh.parameters())
+    assert load_resume(path, "bbbb", fresh, fresh_opt, "c") == (0, [])
+    assert not torch.equal(fresh.weight, model.weight)
+    assert load_resume(tmp_path / "absent.pt", "aaaa", fresh, fresh_opt, "c") == (0, [])
+    assert load_resume(path, "aaaa", fresh, fresh_opt, "c") == (3, [{"step": 2}])
+    assert torch.equal(fresh.weight, model.weight)
+
+
+def test_run_steps_sets_the_rate_before_each_step_and_checkpoints_all_but_the_last():
+    opt = torch.optim.SGD(torch.nn.Linear(1, 1).parameters(), lr=1.0)
+    seen, saved = [], []
+    run_steps(opt, 1, 6, lambda i: i / 10, lambda i: 2 * i,
+              lambda i, b: seen.append((i, b, opt.param_groups[0]["lr"])), "test", 3, saved.append)
+    assert seen == [(i, 2 * i, i / 10) for i in range(1, 6)] and saved == [3]
 
 
 def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):

@@ -16,21 +16,15 @@ close to the target the answer then depends on where the robot is now.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import logging
-import math
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from src.core.labels import MUSCLES
-from src.data.atomic import load_torch
+from src.core.training import config_fingerprint, load_resume, report, resume_state, run_steps, warmup_cosine
 from src.learning.maskset import MaskSet, load_maskset, unpack
 from src.learning.models import (
     Controller,
@@ -42,7 +36,9 @@ from src.learning.models import (
     save_checkpoint,
 )
 
-log = logging.getLogger(__name__)
+FINAL_LR_FRAC = 0.02  # the cosine ends at 0.02 × lr
+FINGERPRINT_HEAD = 1 << 20  # a mask set is named by its first MiB and its size, not read in full once more
+_resume = load_resume  # tests/test_bad_input.py reaches the resume loader here
 
 
 def split_by_base(base: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -54,13 +50,6 @@ def split_by_base(base: np.ndarray, val_fraction: float, seed: int) -> tuple[np.
     val_bases = np.random.default_rng(seed).permutation(bases)[:n_val]
     is_val = np.isin(base, val_bases)
     return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
-
-
-def cosine_lr(step: int, total: int, base: float, warmup: int = 0, final_frac: float = 0.02) -> float:
-    if step < warmup:
-        return base * (step + 1) / warmup
-    t = min(1.0, (step - warmup) / max(1, total - warmup))
-    return base * (final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
 def sample_pairs(rng: np.random.Generator, idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -107,27 +96,6 @@ def controller_batch(packed: np.ndarray, volts: np.ndarray, anchors: np.ndarray,
     return controller_input(current, target, va, v_max), y
 
 
-def _fingerprint(cfg: dict, data: Path) -> str:
-    h = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode())
-    with data.open("rb") as f:
-        h.update(f.read(1 << 20))
-    h.update(str(data.stat().st_size).encode())
-    return h.hexdigest()[:16]
-
-
-def _resume(path: Path | None, fingerprint: str, model: nn.Module, opt: torch.optim.Optimizer, name: str):
-    if path is None or not path.is_file():
-        return 0, []
-    state = load_torch(path, f"{name}'s resume state (delete it to start over)")
-    if state.get("fingerprint") != fingerprint:
-        log.info("%s: resume state is for another config or data set; starting over", path)
-        return 0, []
-    model.load_state_dict(state["state_dict"])
-    opt.load_state_dict(state["optimizer"])
-    log.info("resuming %s at step %d", name, state["step"])
-    return int(state["step"]), list(state["history"])
-
-
 def _setup(cfg: dict, data: Path) -> tuple[MaskSet, np.ndarray, np.ndarray, dict]:
     """The packed mask set, its train/val split, and the meta every checkpoint trained on it carries."""
     torch.manual_seed(int(cfg["seed"]))
@@ -141,29 +109,30 @@ def _setup(cfg: dict, data: Path) -> tuple[MaskSet, np.ndarray, np.ndarray, dict
     return ms, train_idx, val_idx, meta
 
 
-def _save_resume(path: Path, model: nn.Module, meta: dict, opt: torch.optim.Optimizer, step: int,
-                 history: list, fingerprint: str) -> None:
-    save_checkpoint(path, model, meta, {"optimizer": opt.state_dict(), "step": step, "history": history,
-                                        "fingerprint": fingerprint})
+def _schedule(cfg: dict, warmup: int = 0) -> Callable[[int], float]:
+    total, base = int(cfg["iterations"]), float(cfg["lr"])
+    return lambda step: warmup_cosine(step, total, base, FINAL_LR_FRAC, warmup)
 
 
-def _finish(out: Path, model: nn.Module, meta: dict, history: list, resume_path: Path | None, t0: float,
-            load_s: float, start: int, total: int) -> dict:
+def _checkpointer(path: Path | None, model: nn.Module, meta: dict, opt: torch.optim.Optimizer, history: list,
+                  fingerprint: str) -> Callable[[int], None] | None:
+    """What saves the resume state after a step (None: no resume state is kept)."""
+    if path is None:
+        return None
+    return lambda step: save_checkpoint(path, model, meta, resume_state(opt, step, history, fingerprint))
+
+
+def _finish(out: Path, model: nn.Module, meta: dict, history: list, resume_path: Path | None, start: int,
+            total: int, elapsed: float, load_s: float) -> dict:
     """Save the final checkpoint, drop the resume state, and report the run."""
-    elapsed = time.perf_counter() - t0
     save_checkpoint(out, model, meta, {"history": history})
     if resume_path:
         resume_path.unlink(missing_ok=True)
-    return {"history": history, "train_s": round(elapsed, 1), "iterations": total, "resumed_from": start,
-            "data_loading_frac": round(load_s / max(elapsed, 1e-9), 3), "meta": meta}
+    return report(history, start, total, elapsed, load_s) | {"meta": meta}
 
 
-def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
-                     on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
-    """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
-    data, out, device = Path(data), Path(out), torch.device(device)
-    ms, train_idx, val_idx, meta = _setup(cfg, data)
-    v_max = meta["v_max"]
+def _controller_meta(cfg: dict, ms: MaskSet, meta: dict) -> dict:
+    """The set-up meta plus what rebuilds and drives this controller variant."""
     meta |= {"variant": cfg["variant"], "gain": float(cfg["gain"]), "predicts": cfg["predicts"], "pairs": cfg["pairs"],
              "augmentation": ms.meta.get("augmentation")}
     if ms.masks.shape[1] != 3:  # a second view's channel after L, C, R (ours_2view)
@@ -171,47 +140,55 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
                  "side_frame": ms.meta["side_frame"]}
     if cfg.get("near_fraction"):
         meta["near_pairs"] = {"fraction": float(cfg["near_fraction"]), "radius_v": float(cfg["near_radius_v"])}
+    return meta
+
+
+def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
+                     on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
+    """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
+    data, out, device = Path(data), Path(out), torch.device(device)
+    ms, train_idx, val_idx, meta = _setup(cfg, data)
+    meta = _controller_meta(cfg, ms, meta)
+    v_max, predicts = meta["v_max"], cfg["predicts"]
     model = build_predictor(meta).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 0)))
     loss_fn = nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
-    total, batch = int(cfg["iterations"]), int(cfg["batch_size"])
-    fingerprint = _fingerprint(cfg, data)
+    total, batch, every = int(cfg["iterations"]), int(cfg["batch_size"]), int(cfg["eval_every"])
+    fingerprint = config_fingerprint(cfg, data, FINGERPRINT_HEAD)
     resume_path = Path(resume_path) if resume_path else None
-    start, history = _resume(resume_path, fingerprint, model, opt, out.name)
+    start, history = load_resume(resume_path, fingerprint, model, opt, out.name)
     rng = np.random.default_rng([int(cfg["seed"]), start])
     eval_rng = np.random.default_rng(int(cfg["seed"]) + 1)
     near = (float(cfg.get("near_fraction", 0.0)), float(cfg.get("near_radius_v", 1.0)))
     train_pairs = PairSampler(train_idx, ms.volts, ms.base, *near)
     val_pairs = PairSampler(val_idx, ms.volts, ms.base, *near)(eval_rng, min(2048, 8 * batch))
     volts = ms.volts.astype(np.float32)
-    t0, load_s, running = time.perf_counter(), 0.0, []
+    running: list[float] = []
     model.train()
-    bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
-    for step in bar:
-        tl = time.perf_counter()
-        x, y = controller_batch(ms.masks, volts, *train_pairs(rng, batch), v_max, cfg["predicts"], device)
-        load_s += time.perf_counter() - tl
-        for group in opt.param_groups:
-            group["lr"] = cosine_lr(step, total, float(cfg["lr"]), int(cfg.get("warmup", 0)))
-        loss = loss_fn(model(x), y)
+
+    def step(i: int, xy: tuple[torch.Tensor, torch.Tensor]) -> dict | None:
+        loss = loss_fn(model(xy[0]), xy[1])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         running.append(loss.item())
-        if (step + 1) % int(cfg["eval_every"]) == 0 or step + 1 == total:
-            val_loss, val_mae = _controller_val(model, ms, volts, val_pairs, v_max, cfg["predicts"], loss_fn, device)
-            record = {"step": step + 1, "epoch": round((step + 1) * batch / len(train_idx), 3),
-                      "train_loss": float(np.mean(running)), "val_loss": val_loss, "val_mae_volts": val_mae,
-                      "lr": opt.param_groups[0]["lr"]}
-            history.append(record)
-            running = []
-            bar.set_postfix(val_mae=f"{val_mae:.3f}V")
-            if on_eval:
-                on_eval(record)
-            model.train()
-            if resume_path and step + 1 < total:
-                _save_resume(resume_path, model, meta, opt, step + 1, history, fingerprint)
-    return _finish(out, model, meta, history, resume_path, t0, load_s, start, total) | {
+        if (i + 1) % every != 0 and i + 1 != total:
+            return None
+        val_loss, val_mae = _controller_val(model, ms, volts, val_pairs, v_max, predicts, loss_fn, device)
+        history.append({"step": i + 1, "epoch": round((i + 1) * batch / len(train_idx), 3),
+                        "train_loss": float(np.mean(running)), "val_loss": val_loss, "val_mae_volts": val_mae,
+                        "lr": opt.param_groups[0]["lr"]})
+        running.clear()
+        if on_eval:
+            on_eval(history[-1])
+        model.train()
+        return {"val_mae": f"{val_mae:.3f}V"}
+
+    elapsed, load_s = run_steps(
+        opt, start, total, _schedule(cfg, int(cfg.get("warmup", 0))),
+        lambda i: controller_batch(ms.masks, volts, *train_pairs(rng, batch), v_max, predicts, device), step,
+        f"train {out.stem}", every, _checkpointer(resume_path, model, meta, opt, history, fingerprint))
+    return _finish(out, model, meta, history, resume_path, start, total, elapsed, load_s) | {
         "train_pairs": int(len(train_idx)), "val_pairs": int(len(val_idx))}
 
 
@@ -272,43 +249,41 @@ def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_pat
     v_max = meta["v_max"]
     model = Reconstructor(int(cfg["arch"]["base"])).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
-    total, batch = int(cfg["iterations"]), int(cfg["batch_size"])
-    fingerprint = _fingerprint(cfg, data)
+    total, batch, every = int(cfg["iterations"]), int(cfg["batch_size"]), int(cfg["eval_every"])
+    fingerprint = config_fingerprint(cfg, data, FINGERPRINT_HEAD)
     resume_path = Path(resume_path) if resume_path else None
-    start, history = _resume(resume_path, fingerprint, model, opt, out.name)
+    start, history = load_resume(resume_path, fingerprint, model, opt, out.name)
     rng = np.random.default_rng([int(cfg["seed"]), start])
     val_sel = np.random.default_rng(int(cfg["seed"]) + 1).choice(val_idx, min(512, len(val_idx)), replace=False)
     volts = torch.from_numpy(ms.volts.astype(np.float32))
-    t0, load_s, running = time.perf_counter(), 0.0, []
+    running: list[float] = []
     model.train()
-    bar = tqdm(range(start, total), desc=f"train {out.stem}", unit="it", initial=start, total=total)
-    for step in bar:
-        tl = time.perf_counter()
+
+    def fetch(i: int) -> tuple[torch.Tensor, torch.Tensor]:
         idx = rng.choice(train_idx, batch)
-        masks = torch.from_numpy(unpack(ms.masks[idx])).to(device)
-        v = volts[idx].to(device)
-        load_s += time.perf_counter() - tl
-        for group in opt.param_groups:
-            group["lr"] = cosine_lr(step, total, float(cfg["lr"]))
+        return torch.from_numpy(unpack(ms.masks[idx])).to(device), volts[idx].to(device)
+
+    def step(i: int, mv: tuple[torch.Tensor, torch.Tensor]) -> dict | None:
+        masks, v = mv
         loss = sum(bce_dice_loss(model(reconstructor_input(masks, v, c, v_max), c), masks[:, c]) for c in range(3)) / 3
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         running.append(loss.item())
-        if (step + 1) % int(cfg["eval_every"]) == 0 or step + 1 == total:
-            filler = MaskFiller(model, meta, device)
-            scores = reconstruction_scores(filler, unpack(ms.masks[val_sel]), ms.volts[val_sel])
-            model.train()
-            record = {"step": step + 1, "epoch": round((step + 1) * batch / len(train_idx), 3),
-                      "train_loss": float(np.mean(running)), **{f"val_iou_{k}": v for k, v in scores["iou"].items()}}
-            history.append(record)
-            running = []
-            bar.set_postfix(iou=f"{np.mean(list(scores['iou'].values())):.3f}")
-            if on_eval:
-                on_eval(record)
-            if resume_path and step + 1 < total:
-                _save_resume(resume_path, model, meta, opt, step + 1, history, fingerprint)
-    return _finish(out, model, meta, history, resume_path, t0, load_s, start, total)
+        if (i + 1) % every != 0 and i + 1 != total:
+            return None
+        scores = reconstruction_scores(MaskFiller(model, meta, device), unpack(ms.masks[val_sel]), ms.volts[val_sel])
+        model.train()
+        history.append({"step": i + 1, "epoch": round((i + 1) * batch / len(train_idx), 3),
+                        "train_loss": float(np.mean(running)), **{f"val_iou_{k}": x for k, x in scores["iou"].items()}})
+        running.clear()
+        if on_eval:
+            on_eval(history[-1])
+        return {"iou": f"{np.mean(list(scores['iou'].values())):.3f}"}
+
+    elapsed, load_s = run_steps(opt, start, total, _schedule(cfg), fetch, step, f"train {out.stem}", every,
+                                _checkpointer(resume_path, model, meta, opt, history, fingerprint))
+    return _finish(out, model, meta, history, resume_path, start, total, elapsed, load_s)
 
 
 def reconstruction_scores(filler: MaskFiller, masks: np.ndarray, volts: np.ndarray) -> dict:
