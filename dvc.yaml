@@ -4,9 +4,13 @@ stages:
     # Captures the single-module voltage grid, random N = 1..5 poses and held-out poses on the rig in use.
     cmd: python -m src.stages.capture --out data/capture
     deps:
-      - src/stages/capture.py
-      - src/data
+      - src/config.py
+      - src/core/labels.py
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
       - src/rig
+      - src/stages/capture.py
       - conf/rig
     params:
       - profile
@@ -20,9 +24,13 @@ stages:
     # Captures the same grid and poses through the side camera (same voltages and seeds), for ours_2view.
     cmd: python -m src.stages.capture_side --out data/capture_side
     deps:
-      - src/stages/capture_side.py
-      - src/data
+      - src/config.py
+      - src/core/labels.py
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
       - src/rig
+      - src/stages/capture_side.py
       - conf/rig
     params:
       - profile
@@ -37,9 +45,13 @@ stages:
     # Captures the grid again, each sample on a base tilted in depth (as chain modules see theirs), for ours.
     cmd: python -m src.stages.capture_tilted --out data/capture_tilted
     deps:
-      - src/stages/capture_tilted.py
-      - src/data
+      - src/config.py
+      - src/core/labels.py
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
       - src/rig
+      - src/stages/capture_tilted.py
       - conf/rig
     params:
       - profile
@@ -54,10 +66,14 @@ stages:
     # Captures the grid again on one module of a chain whose other modules stay passive (0 V), for ours.
     cmd: python -m src.stages.capture_context --out data/capture_context
     deps:
+      - src/config.py
+      - src/core/labels.py
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
+      - src/rig
       - src/stages/capture_context.py
       - src/stages/capture_tilted.py
-      - src/data
-      - src/rig
       - conf/rig
     params:
       - profile
@@ -79,9 +95,10 @@ stages:
     do:
       cmd: python -m src.stages.labelme_to_coco --dataset coco_${key} --input ${item.input} --out data/coco/${key}
       deps:
-        - src/stages/labelme_to_coco.py
-        - src/data/coco.py
+        - src/config.py
         - src/data/atomic.py
+        - src/data/coco.py
+        - src/stages/labelme_to_coco.py
         - ${item.input}
       params:
         - coco_${key}
@@ -94,9 +111,13 @@ stages:
       python -m src.stages.train_segmenter --name module_segmenter --coco data/coco/modules
       --out models/module_segmenter.pt --report reports/segmenters
     deps:
-      - src/stages/train_segmenter.py
+      - src/config.py
+      - src/tracking.py
+      - src/core/training.py
+      - src/data/atomic.py
       - src/perception/segmenter.py
       - src/perception/train.py
+      - src/stages/train_segmenter.py
       - data/coco/modules
     params:
       - module_segmenter
@@ -118,9 +139,13 @@ stages:
       python -m src.stages.train_segmenter --name module_segmenter_side --coco data/coco/side_modules
       --out models/module_segmenter_side.pt --report reports/segmenters
     deps:
-      - src/stages/train_segmenter.py
+      - src/config.py
+      - src/tracking.py
+      - src/core/training.py
+      - src/data/atomic.py
       - src/perception/segmenter.py
       - src/perception/train.py
+      - src/stages/train_segmenter.py
       - data/coco/side_modules
     params:
       - module_segmenter_side
@@ -146,12 +171,19 @@ stages:
         python -m src.stages.actuator_patches --section ${key} --module-segmenter models/module_segmenter.pt
         --poses ${item.poses} --out ${item.out}
       deps:
-        - src/stages/actuator_patches.py
+        - src/config.py
+        - src/core
+        - src/data/atomic.py
+        - src/data/capture.py
+        - src/data/labelme.py
         - src/perception
+        - src/rig
+        - src/stages/actuator_patches.py
         - models/module_segmenter.pt
         - ${item.poses}
       params:
-        - patches
+        - conf/perception_chain.yaml:
+            - perception_chain.patches
         - ${key}
         - smoke.${key}
       outs:
@@ -163,12 +195,17 @@ stages:
       python -m src.stages.train_segmenter --name actuator_segmenter --patches --coco data/coco/actuators
       --out models/actuator_segmenter.pt --report reports/segmenters
     deps:
-      - src/stages/train_segmenter.py
+      - src/config.py
+      - src/tracking.py
+      - src/core/training.py
+      - src/data/atomic.py
       - src/perception/segmenter.py
       - src/perception/train.py
+      - src/stages/train_segmenter.py
       - data/coco/actuators
     params:
-      - patches
+      - conf/perception_chain.yaml:
+          - perception_chain.patches
       - actuator_segmenter
       - smoke.actuator_segmenter
     outs:
@@ -186,15 +223,22 @@ stages:
     # Measures both segmenters and the whole perception chain on held-out captures.
     cmd: python -m src.stages.evaluate_perception --out reports/segmenters/metrics.json
     deps:
-      - src/stages/evaluate_perception.py
+      - src/config.py
+      - src/core
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
       - src/perception
+      - src/rig
+      - src/stages/evaluate_perception.py
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
       - data/coco/heldout_modules
       - data/coco/heldout_actuators
       - data/capture/heldout
     params:
-      - perception
+      - conf/perception_chain.yaml:
+          - perception_chain.module_score_thresh
     metrics:
       - reports/segmenters/metrics.json:
           cache: false
@@ -205,17 +249,24 @@ stages:
       python -m src.stages.mask_dataset --grid data/capture/grid --models models
       --out data/learning/base.npz --report reports/learning/mask_dataset.json
     deps:
-      - src/stages/mask_dataset.py
+      - src/config.py
+      - src/core
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/labelme.py
       - src/learning/maskset.py
       - src/perception
+      - src/rig
+      - src/stages/mask_dataset.py
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
       - data/capture/grid
     params:
       - mask_dataset
       - smoke.mask_dataset
-      - patches
-      - perception
+      - conf/perception_chain.yaml:
+          - perception_chain.patches
+          - perception_chain.module_score_thresh
     outs:
       - data/learning/base.npz
     metrics:
@@ -229,12 +280,15 @@ stages:
       data/capture_tilted/grid data/capture_context/grid --models models --out data/learning/base_ours.npz
       --report reports/learning/mask_dataset_ours.json
     deps:
-      - src/stages/mask_dataset.py
+      - src/config.py
+      - src/core
+      - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
-      - src/data/atomic.py
       - src/learning/maskset.py
       - src/perception
+      - src/rig
+      - src/stages/mask_dataset.py
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
       - data/capture/grid
@@ -243,8 +297,9 @@ stages:
     params:
       - mask_dataset_ours
       - smoke.mask_dataset_ours
-      - patches
-      - perception
+      - conf/perception_chain.yaml:
+          - perception_chain.patches
+          - perception_chain.module_score_thresh
     outs:
       - data/learning/base_ours.npz
     metrics:
@@ -258,12 +313,15 @@ stages:
       data/capture_tilted/side data/capture_context/side --models models --out data/learning/base_2view.npz
       --report reports/learning/side_channel.json
     deps:
-      - src/stages/side_channel.py
-      - src/perception
+      - src/config.py
+      - src/core
+      - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
-      - src/data/atomic.py
       - src/learning/maskset.py
+      - src/perception
+      - src/rig
+      - src/stages/side_channel.py
       - models/module_segmenter_side.pt
       - data/learning/base_ours.npz
       - data/capture_side/grid
@@ -272,7 +330,8 @@ stages:
     params:
       - side_channel
       - smoke.side_channel
-      - perception
+      - conf/perception_chain.yaml:
+          - perception_chain.module_score_thresh
     outs:
       - data/learning/base_2view.npz
     metrics:
@@ -289,9 +348,16 @@ stages:
         python -m src.stages.augment --section ${key} --base ${item.base} --poses data/capture/poses
         --out ${item.out} --report reports/learning/${key}.json
       deps:
-        - src/stages/augment.py
+        - src/config.py
+        - src/core
+        - src/data/atomic.py
+        - src/data/capture.py
+        - src/data/labelme.py
         - src/learning/augment.py
         - src/learning/maskset.py
+        - src/perception
+        - src/rig
+        - src/stages/augment.py
         - ${item.base}
         - data/capture/poses
       params:
@@ -316,17 +382,24 @@ stages:
         python -m src.stages.augment --section ${key} --base ${item.base} --poses data/capture/poses
         --module-segmenter models/module_segmenter.pt --out ${item.out} --report reports/learning/${key}.json
       deps:
-        - src/stages/augment.py
+        - src/config.py
+        - src/core
+        - src/data/atomic.py
+        - src/data/capture.py
+        - src/data/labelme.py
         - src/learning/augment.py
         - src/learning/maskset.py
         - src/perception
+        - src/rig
+        - src/stages/augment.py
         - models/module_segmenter.pt
         - ${item.base}
         - data/capture/poses
       params:
         - ${key}
         - smoke.${key}
-        - perception
+        - conf/perception_chain.yaml:
+            - perception_chain.module_score_thresh
       outs:
         - ${item.out}
       metrics:
@@ -347,10 +420,15 @@ stages:
         python -m src.stages.train_controller --section ${key} --data ${item.data}
         --out models/${key}.pt --report reports/learning
       deps:
-        - src/stages/train_controller.py
-        - src/learning/train.py
-        - src/learning/models.py
+        - src/config.py
+        - src/tracking.py
+        - src/core
+        - src/data/atomic.py
         - src/learning/maskset.py
+        - src/learning/models.py
+        - src/learning/train.py
+        - src/perception/segmenter.py
+        - src/stages/train_controller.py
         - ${item.data}
       params:
         - ${key}
@@ -370,8 +448,12 @@ stages:
     # Measures both controllers and the reconstructor on held-out grid samples, clean and augmented.
     cmd: python -m src.stages.learning_metrics --models models --data data/learning --out reports/learning/metrics.json
     deps:
-      - src/stages/learning_metrics.py
+      - src/config.py
+      - src/core
+      - src/data/atomic.py
       - src/learning
+      - src/perception/segmenter.py
+      - src/stages/learning_metrics.py
       - models/controller_paper.pt
       - models/controller_paper_noaug.pt
       - models/controller_ours.pt
@@ -395,11 +477,14 @@ stages:
     # Shows one module state as a single module and inside a chain: does each controller ask the same of both?
     cmd: python -m src.stages.context_gap --models models --out reports/learning/context_gap.json
     deps:
-      - src/stages/context_gap.py
+      - src/config.py
       - src/control
-      - src/perception
+      - src/core
+      - src/data/atomic.py
       - src/learning/models.py
+      - src/perception
       - src/rig
+      - src/stages/context_gap.py
       - conf/rig
       - models/module_segmenter.pt
       - models/actuator_segmenter.pt
@@ -408,7 +493,8 @@ stages:
     params:
       - context_gap
       - smoke.context_gap
-      - perception
+      - conf/perception_chain.yaml:
+          - perception_chain
     outs:
       - reports/learning/context_gap_pairs.json:
           cache: false
@@ -422,17 +508,28 @@ stages:
     do:
       cmd: python -m src.stages.evaluate --exp ${item} --out reports/experiments/${item}
       deps:
-        - src/stages/evaluate.py
+        - src/config.py
+        - src/tracking.py
         - src/control
+        - src/core
+        - src/data/atomic.py
+        - src/experiments/conditions.py
         - src/experiments/config.py
-        - src/experiments/runner.py
         - src/experiments/metrics.py
         - src/experiments/outputs.py
+        - src/experiments/plan.py
         - src/experiments/plots.py
+        - src/experiments/recorder.py
+        - src/experiments/runner.py
+        - src/experiments/single_run.py
+        - src/experiments/stops.py
         - src/experiments/targets.py
-        - src/perception
+        - src/experiments/track.py
+        - src/experiments/validate.py
         - src/learning/models.py
+        - src/perception
         - src/rig
+        - src/stages/evaluate.py
         - conf/config.yaml
         - conf/exp/${item}.yaml
         - conf/controller
@@ -450,9 +547,8 @@ stages:
         - profile
         - evaluate
         - smoke.evaluate
-        - patches
-        - perception
-        - side_perception
+        - conf/perception_chain.yaml:
+            - perception_chain
       outs:
         - reports/experiments/${item}/runs
         - reports/experiments/${item}/targets
@@ -474,10 +570,21 @@ stages:
       python -m src.stages.report --experiments reports/experiments --out reports/summary.md
       --figures reports/figures --capture data/capture/summary.json --learning reports/learning
     deps:
-      - src/stages/report.py
-      - src/experiments/summary.py
+      - src/config.py
+      - src/tracking.py
+      - src/core/labels.py
+      - src/data/atomic.py
       - src/experiments/metrics.py
       - src/experiments/plots.py
+      - src/experiments/summary.py
+      - src/experiments/summary_data.py
+      - src/experiments/summary_figures.py
+      - src/experiments/summary_ours_rows.py
+      - src/experiments/summary_paper_rows.py
+      - src/experiments/summary_sections.py
+      - src/experiments/summary_tables.py
+      - src/perception/extractor.py
+      - src/stages/report.py
       - reports/experiments
       - data/capture/summary.json
       - reports/learning/controller_paper.json

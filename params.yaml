@@ -58,11 +58,6 @@ coco_heldout_actuators:
   val_fraction: 1.0
   seed: 0
 
-patches:                   # module extractor: how a module box becomes a patch
-  size: 96                 # px; a module is ≈90 px tall in the default 480x640 view
-  margin: 0.15             # square window = longest box side x (1 + 2 x margin)
-  feather: 0.12            # border blend ramp, fraction of the patch side
-
 module_segmenter: &module_segmenter
   arch: resnet18_fpn_slim  # or resnet50_fpn (COCO weights from coco_weights / the torch cache if present)
   coco_weights: null
@@ -82,16 +77,6 @@ module_segmenter: &module_segmenter
 
 module_segmenter_side:     # the same segmenter for the side camera (ours_2view), on its pose captures
   <<: *module_segmenter
-
-perception:                # run-time choices of the learned perception chain
-  module_score_thresh: 0.7 # module detections kept (real modules score >= 0.97; stray half-module
-                           # proposals on strongly bent chains 0.5-0.65)
-  module_fill_floor: 0.5   # with the robot's module count known (control), proposals down to this fill the count
-                           # when fewer pass the threshold (a far, bent module scored 0.66); never displace one
-
-side_perception:           # run-time choice of the side camera's module detection (ours_2view)
-  module_score_floor: 0.2  # the front view sets the count; the side view keeps its best that many down to
-                           # this score: it scores the far modules of chains bent in depth 0.23-0.74
 
 actuator_patches:          # patches cut by the module extractor, labelled from ground truth on the sim
   multi_module: 50         # from N >= 2 pose images

@@ -4,6 +4,7 @@
 defaults:
   - rig: sim
   - exp: structural
+  - perception_chain       # the learned perception chain's settings, shared with the pipeline's stages
   - override hydra/job_logging: stdout   # log to the terminal; no files of Hydra's own
   - _self_
 

@@ -2,8 +2,9 @@
 
 Every value has one home. Stages read their own section of `params.yaml`; when
 `profile: smoke`, the matching section under `smoke:` is merged over it (same keys, tiny sizes).
-Rig physics lives in `conf/rig/*.yaml` and is composed with Hydra, so `dvc repro` and
-`python -m src.run_experiment` read the very same file.
+Rig physics lives in `conf/rig/*.yaml` and the learned perception chain's settings in
+`conf/perception_chain.yaml`; Hydra composes both into an experiment's config, and the stages read the
+very same files, so `dvc repro` and `python -m src.run_experiment` cannot disagree.
 """
 
 from __future__ import annotations
@@ -53,3 +54,13 @@ def load_rig_config(name: str = "sim", overrides: list[str] | tuple[str, ...] = 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"rig={name}", *(f"rig.{o}" for o in overrides)])
     return OmegaConf.to_container(cfg.rig, resolve=True)
+
+
+def load_perception_chain(path: str | Path = CONF_DIR / "perception_chain.yaml") -> dict[str, Any]:
+    """The learned perception chain's settings (patches, module score threshold and floors), as experiments get them."""
+    path = Path(path)
+    with path.open() as f:
+        doc = yaml.safe_load(f) or {}
+    if not isinstance(doc.get("perception_chain"), dict):
+        raise KeyError(f"{path}: no section 'perception_chain'")
+    return doc["perception_chain"]

@@ -1,8 +1,7 @@
 """dvc.yaml declares the code each stage runs: `dvc repro` reruns a stage only when a declared dep changes.
 
-A stage may leave a whole package untracked (the trainings do not rerun when the rig's code changes: they never
-drive it), but inside a package it tracks, it tracks every module its command imports, directly or not.
-Otherwise an edit there leaves stale products that `dvc status` calls up to date.
+Every stage tracks every module its command imports, directly or not, in function bodies too (a file, or a folder
+holding it). Otherwise an edit there leaves stale products that `dvc status` calls up to date.
 """
 
 from __future__ import annotations
@@ -74,17 +73,25 @@ def test_import_closure_follows_relative_and_function_level_imports():
     assert "src/experiments/summary.py" not in files  # only the report reads the summary code
 
 
-def test_every_stage_tracks_the_modules_it_imports_in_the_packages_it_tracks():
+def untracked_imports(deps: list[str], files: set[str]) -> list[str]:
+    """The files of `files` with code in them that no dep (a file, or a folder above it) covers."""
+    def empty(file: str) -> bool:  # a docstring only
+        body = ast.parse((ROOT / file).read_text()).body
+        return all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)
+
+    return [f for f in sorted(files) if not empty(f) and not any(f == d or f.startswith(f"{d}/") for d in deps)]
+
+
+def test_an_untracked_import_is_found_even_in_an_untracked_package():
+    files = import_closure("src.stages.augment")
+    assert "src/perception/extractor.py" in files  # augment measures chain patches with the extractor
+    assert "src/perception/extractor.py" in untracked_imports(["src/stages", "src/learning"], files)
+    assert "src/perception/extractor.py" not in untracked_imports(["src/perception"], files)
+
+
+def test_every_stage_tracks_every_module_it_imports():
     stages = stage_code()
     assert {"capture", "train@controller_ours", "evaluate@structural", "report"} <= set(stages)
-    problems = []
-    for name, (module, deps) in sorted(stages.items()):
-        assert deps, f"dvc.yaml: stage {name!r} runs {module} but tracks none of src/"
-        packages = {Path(d).parent.as_posix() if d.endswith(".py") else d for d in deps}
-        for file in sorted(import_closure(module)):
-            tracked = any(file == d or file.startswith(f"{d}/") for d in deps)
-            body = ast.parse((ROOT / file).read_text()).body
-            empty = all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)  # docstring
-            if Path(file).parent.as_posix() in packages and not tracked and not empty:
-                problems.append(f"{name}: imports {file}, not among its deps")
+    problems = [f"{name}: imports {file}, not among its deps" for name, (module, deps) in sorted(stages.items())
+                for file in untracked_imports(deps, import_closure(module))]
     assert not problems, "dvc.yaml:\n" + "\n".join(problems)

@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from src.config import ROOT, load_params
+from src.config import ROOT, load_params, load_perception_chain
 from src.core import labels as L
 from src.core.labels import MUSCLES
 from src.experiments.config import compose_config
@@ -23,7 +23,7 @@ from src.rig.sim import SimRig
 
 EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "exp").glob("*.yaml"))
 
-PATCH = {k: v for k, v in load_params("patches", ROOT / "params.yaml").items() if k != "profile"}
+PATCH = dict(load_perception_chain()["patches"])
 ARCH = {"channels": [8, 16, 16], "kernel": 5, "hidden": 16, "dropout": 0.0}  # the real network, small for speed
 
 

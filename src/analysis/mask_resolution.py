@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from src.config import ROOT, load_params, load_rig_config
+from src.config import ROOT, load_params, load_perception_chain, load_rig_config
 
 LINES: dict[str, Callable[[float], tuple[float, float, float]]] = {
     "common": lambda a: (a, 0.0, a),
@@ -50,13 +50,13 @@ def sweep(step_v: float, frames: int, models: Path | None, seed: int = 0, figure
     frame_params = load_params("mask_dataset_ours", ROOT / "params.yaml")["frame"]
     learned = None
     if models is not None:
-        thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+        thresh = float(load_perception_chain()["module_score_thresh"])
         learned = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt",
                                     module_score_thresh=thresh)
         patch = learned.patch
     else:
         from src.perception.extractor import PatchConfig
-        patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))
+        patch = PatchConfig.from_dict(load_perception_chain()["patches"])
     oracle = OraclePerception(patch)
     levels = np.round(np.arange(0.0, float(rig_cfg["v_max"]) + 1e-9, step_v), 6)
     result: dict = {"step_v": step_v, "frames_per_capture": frames, "lines": {}}

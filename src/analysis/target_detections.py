@@ -30,6 +30,7 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
     """One row per (N, posture) target of the composed experiment."""
     import torch
 
+    from src.config import load_perception_chain
     from src.control.variants import learned_perception_choices
     from src.core import labels as L
     from src.experiments.config import compose_config
@@ -46,7 +47,7 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
     ckpt = Path(models_dir) / "module_segmenter.pt"
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: module segmenter checkpoint not found (run `dvc repro module_segmenter`)")
-    choices = learned_perception_choices()
+    choices = learned_perception_choices(load_perception_chain())
     detector = ModuleDetector(ckpt, default_device(), choices["module_score_thresh"], choices["module_fill_floor"])
     rows, rigs = [], {}
     rig_cfg = {**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from src.bench import write_report
-from src.config import ROOT, load_params, load_rig_config
+from src.config import ROOT, load_params, load_perception_chain, load_rig_config
 from src.control.controller import WholeBodyController
 from src.control.perception import FramePerception
 from src.control.variants import learned_perception_choices
@@ -78,7 +78,7 @@ def _timed_steps(ctl: WholeBodyController, target, current, n: int, repeats: int
 def main(repeats: int = 5) -> None:
     torch.set_flush_denormal(True)
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the target machine: 2 cores
-    choices = learned_perception_choices()  # the experiments' run-time choices
+    choices = learned_perception_choices(load_perception_chain())  # the experiments' run-time choices
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
                                  actuator_ckpt=MODELS / "actuator_segmenter.pt", **choices)
     predictor, predictor_src = _predictor(perception.patch.as_dict())

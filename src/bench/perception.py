@@ -13,7 +13,7 @@ import time
 import torch
 
 from src.bench import write_report
-from src.config import ROOT, load_params
+from src.config import ROOT, load_params, load_perception_chain
 from src.data.atomic import read_png
 from src.data.capture import read_manifest
 from src.perception.frames import FrameConfig
@@ -22,7 +22,7 @@ from src.perception.pipeline import LearnedPerception
 
 def main(images_per_n: int = 4, repeats: int = 3) -> None:
     torch.set_flush_denormal(True)
-    thresh = float(load_params("perception", ROOT / "params.yaml")["module_score_thresh"])
+    thresh = float(load_perception_chain()["module_score_thresh"])
     perception = LearnedPerception(ROOT / "models/module_segmenter.pt", ROOT / "models/actuator_segmenter.pt",
                                    module_score_thresh=thresh)
     heldout = ROOT / "data/capture/heldout"

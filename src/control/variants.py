@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from src.config import ROOT, load_params
+from src.config import load_perception_chain
 from src.control.controller import VisualController, WholeBodyController
 from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
@@ -28,21 +28,20 @@ KEYS = {
 REQUIRED = {"learned": {"kind", "checkpoint", "perception", "reconstruct"}, "ibvs": KEYS["ibvs"]}
 
 
-def learned_perception_choices(params: Path = ROOT / "params.yaml") -> dict:
-    """The learned chain's run-time choices, whose home is params.yaml `perception` and `side_perception`, as
-    `FramePerception` keywords."""
-    runtime = load_params("perception", params)
-    return {"module_score_thresh": float(runtime["module_score_thresh"]),
-            "module_fill_floor": float(runtime["module_fill_floor"]),
-            "side_score_floor": float(load_params("side_perception", params)["module_score_floor"])}
+def learned_perception_choices(chain: dict) -> dict:
+    """The learned chain's run-time choices (`perception_chain` of the experiment's config) as `FramePerception`
+    keywords."""
+    return {"module_score_thresh": float(chain["module_score_thresh"]),
+            "module_fill_floor": float(chain["module_fill_floor"]),
+            "side_score_floor": float(chain["side_module_score_floor"])}
 
 
-def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame: FrameConfig | None = None,
-                side_frame: FrameConfig | None = None) -> FramePerception:
+def _perception(kind: str, models: Path, patch: PatchConfig, chain: dict, cache: dict,
+                frame: FrameConfig | None = None, side_frame: FrameConfig | None = None) -> FramePerception:
     """Variants that perceive alike share one perception (the segmenters load once)."""
     key = ((kind, str(models)) if kind == "learned" else (kind, patch)) + (frame, side_frame)
     if key not in cache:
-        choices = learned_perception_choices() if kind == "learned" else {}
+        choices = learned_perception_choices(chain) if kind == "learned" else {}
         cache[key] = FramePerception(kind, module_ckpt=models / "module_segmenter.pt",
                                      actuator_ckpt=models / "actuator_segmenter.pt", patch=patch, frame=frame,
                                      side_frame=side_frame, side_module_ckpt=models / "module_segmenter_side.pt",
@@ -52,8 +51,11 @@ def _perception(kind: str, models: Path, patch: PatchConfig, cache: dict, frame:
 
 def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max: float,
                      perception: str | None = None, drop_channel: int | None = None,
-                     cache: dict | None = None) -> VisualController:
-    """The controller `variant` describes; `perception` (learned/oracle) overrides the variant's."""
+                     cache: dict | None = None, perception_chain: dict | None = None) -> VisualController:
+    """The controller `variant` describes; `perception` (learned/oracle) overrides the variant's.
+
+    `perception_chain`: the learned chain's settings (an experiment's `perception_chain`); by default
+    conf/perception_chain.yaml's."""
     kind = variant.get("kind")
     if kind not in KEYS:
         raise ValueError(f"controller {name!r}: kind {kind!r} is not one of {sorted(KEYS)}")
@@ -68,8 +70,9 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         if variant.get(key) is not None and (not isinstance(variant[key], str) or not variant[key].strip()):
             raise ValueError(f"controller {name!r}: {key} must name a file under models_dir, got {variant[key]!r}")
     try:
+        chain = load_perception_chain() if perception_chain is None else perception_chain
         return _build(name, kind, variant, Path(models_dir), v_max, perception or variant["perception"],
-                      drop_channel, {} if cache is None else cache)
+                      drop_channel, chain, {} if cache is None else cache)
     except LoadError as e:  # the file is named already; say which variant wanted it
         raise LoadError(f"controller {name!r}: {e}") from e
     except FileNotFoundError as e:
@@ -77,7 +80,7 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
 
 
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
-           drop_channel: int | None, cache: dict) -> VisualController:
+           drop_channel: int | None, chain: dict, cache: dict) -> VisualController:
     if kind == "learned":
         predictor = Controller.load(models / variant["checkpoint"])
         # the predictor's patches must be cut the way its training patches were: the checkpoint says how
@@ -87,15 +90,15 @@ def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perc
         frame = FrameConfig.from_dict(predictor.meta.get("frame"))  # masks cut the way its training masks were
         side = predictor.meta.get("side_frame")  # trained with the side camera's silhouettes (ours_2view)
         side_frame = FrameConfig.from_dict(side) if side else None
-        return WholeBodyController(_perception(perception_kind, models, patch, cache, frame, side_frame), predictor,
-                                   filler=filler,
+        perception = _perception(perception_kind, models, patch, chain, cache, frame, side_frame)
+        return WholeBodyController(perception, predictor, filler=filler,
                                    gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel,
                                    target_in_current_base=bool(variant.get("target_in_current_base", False)),
                                    null_step_weight=float(variant.get("null_step_weight") or 0.0),
                                    gain_decay_steps=variant.get("gain_decay_steps"), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
-    patch = PatchConfig.from_dict(load_params("patches", ROOT / "params.yaml"))  # used by the oracle only
-    return BroydenIBVS(_perception(perception_kind, models, patch, cache), v_max, gain=variant["gain"],
+    patch = PatchConfig.from_dict(chain["patches"])  # used by the oracle only
+    return BroydenIBVS(_perception(perception_kind, models, patch, chain, cache), v_max, gain=variant["gain"],
                        probe_v=variant["probe_v"], damping=variant["damping"], max_step_v=variant["max_step_v"],
                        name=name)

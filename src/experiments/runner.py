@@ -110,7 +110,8 @@ def build_controllers(cfg: dict) -> tuple[dict[str, VisualController], dict]:
     cache: dict = {}
     chosen = cfg.get("variants") or list(exp["variants"])
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
-                                          perception=cfg["perception"], drop_channel=drop, cache=cache)
+                                          perception=cfg["perception"], drop_channel=drop, cache=cache,
+                                          perception_chain=cfg["perception_chain"])
                    for name, variant in exp["variants"].items() if name in chosen}
     two_view = [name for name, c in controllers.items() if getattr(c.perception, "uses_side", False)]
     if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("variants") is None:

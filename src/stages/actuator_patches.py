@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from src.config import load_params
+from src.config import load_params, load_perception_chain
 from src.core import labels as L
 from src.core.labels import MUSCLES
 from src.data import atomic
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--params", default="params.yaml")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    patch = PatchConfig.from_dict(load_params("patches", args.params))
+    patch = PatchConfig.from_dict(load_perception_chain()["patches"])
     summary = cut_patches(load_params(args.section, args.params), patch, args.module_segmenter, args.poses, args.out)
     log.info("%s: %d patches, %d skipped", args.out, summary["written"], summary["skipped"])
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_ids"}))

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from src.config import load_params
+from src.config import load_params, load_perception_chain
 from src.core import labels as L
 from src.data import atomic
 from src.data.capture import read_manifest
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> None:
     frame = FrameConfig.from_dict(base.meta.get("frame"))
     if factor > 1 and "auto" in (rotation, translate, scale):
         detector = ModuleDetector(args.module_segmenter, default_device(),
-                                  load_params("perception", args.params)["module_score_thresh"]) \
+                                  load_perception_chain()["module_score_thresh"]) \
             if args.module_segmenter and frame.kind == "canonical" else None
         unions, angle_errors, mask_counts = chain_module_unions(
             Path(args.poses), PatchConfig.from_dict(base.meta["patch"]), frame, detector)

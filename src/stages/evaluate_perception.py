@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from src.config import load_params
+from src.config import load_perception_chain
 from src.core.labels import MUSCLES
 from src.data import atomic
 from src.data.capture import read_manifest
@@ -77,7 +77,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--coco", default="data/coco")
     ap.add_argument("--heldout", default="data/capture/heldout")
     ap.add_argument("--out", default="reports/segmenters/metrics.json")
-    ap.add_argument("--params", default="params.yaml")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     models, coco = Path(args.models), Path(args.coco)
@@ -88,9 +87,9 @@ def main(argv: list[str] | None = None) -> None:
                              ("actuator", "actuator_segmenter.pt", "heldout_actuators")):
         ap_ = evaluate_coco(models / ckpt, coco / data / "val.json", device)
         metrics[name] = {k: ap_[k] for k in keys}
-    runtime = load_params("perception", args.params)
+    chain = load_perception_chain()
     perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt", str(device),
-                                   float(runtime["module_score_thresh"]))
+                                   float(chain["module_score_thresh"]))
     metrics |= evaluate_chain(perception, Path(args.heldout))
     metrics["module_score_thresh"] = perception.module_score
     atomic.write_json(args.out, metrics)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from src.config import load_params
+from src.config import load_params, load_perception_chain
 from src.data import atomic
 from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, save_maskset
@@ -102,9 +102,9 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_flush_denormal(True)
     p = load_params(args.section, args.params)
-    patches = load_params("patches", args.params)
-    maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], patches, p.get("frame"),
-                            float(load_params("perception", args.params)["module_score_thresh"]))
+    chain = load_perception_chain()
+    maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], chain["patches"],
+                            p.get("frame"), float(chain["module_score_thresh"]))
     save_maskset(args.out, maskset)
     atomic.write_json(args.report, report)
     log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from src.config import load_params
+from src.config import load_params, load_perception_chain
 from src.data import atomic
 from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
     p = load_params("side_channel", args.params)
     side_dirs = [Path(d) for d in args.side]
     out, report = add_side_channel(load_maskset(args.base), side_dirs, p["source"], Path(args.models),
-                                   float(load_params("perception", args.params)["module_score_thresh"]))
+                                   float(load_perception_chain()["module_score_thresh"]))
     save_maskset(args.out, out)
     atomic.write_json(args.report, report)
     print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from src.config import load_params
+from src.config import load_params, load_perception_chain
 from src.perception.segmenter import default_device
 from src.perception.train import evaluate_coco, train_segmenter
 from src.tracking import mlflow_run
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_flush_denormal(True)  # denormals make CPU convolutions crawl late in training
     cfg = load_params(args.name, args.params)
     if args.patches:  # trained on extractor patches: the checkpoint carries how they were cut
-        cfg["patch"] = {k: v for k, v in load_params("patches", args.params).items() if k != "profile"}
+        cfg["patch"] = dict(load_perception_chain()["patches"])
     device = default_device()
     coco, out, report = Path(args.coco), Path(args.out), Path(args.report)
     report.mkdir(parents=True, exist_ok=True)
