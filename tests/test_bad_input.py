@@ -239,13 +239,13 @@ def test_a_broken_mask_set_names_its_file(tmp_path, content):
 
 
 def test_a_broken_resume_state_names_its_file(tmp_path):
-    from src.learning.train import _resume
+    from src.core.training import load_resume
 
     path = tmp_path / "controller_paper.resume.pt"
     path.write_bytes(b"PK\x03\x04 truncated")
     model = torch.nn.Linear(2, 2)
     with pytest.raises(LoadError, match=r"controller_paper\.resume\.pt: paper's resume state \(delete it"):
-        _resume(path, "fp", model, torch.optim.Adam(model.parameters()), "paper")
+        load_resume(path, "fp", model, torch.optim.Adam(model.parameters()), "paper")
 
 
 # --- 4. every load names the file and the variant --------------------------------------------------------------

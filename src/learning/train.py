@@ -38,7 +38,6 @@ from src.learning.models import (
 
 FINAL_LR_FRAC = 0.02  # the cosine ends at 0.02 × lr
 FINGERPRINT_HEAD = 1 << 20  # a mask set is named by its first MiB and its size, not read in full once more
-_resume = load_resume  # tests/test_bad_input.py reaches the resume loader here
 
 
 def split_by_base(base: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
