@@ -532,6 +532,7 @@ stages:
         - src/stages/evaluate.py
         - conf/config.yaml
         - conf/exp/${item}.yaml
+        - conf/exp/_base.yaml
         - conf/controller
         - conf/rig
         - models/module_segmenter.pt

@@ -6,7 +6,7 @@
     python -m src.run_experiment exp=structural target.image=PATH out_dir=PATH        # any N, from the image
     python -m src.run_experiment exp=ablation perception=oracle steps=12
 
-Experiments: conf/exp/ (structural, repeatability, ablation, perturbation, payload, mask_loss, baseline).
+Experiments: one per conf/exp/<name>.yaml (docs/experiments.md).
 Reports go to reports/experiments/<exp>/ (or out_dir) as they are produced, then to MLflow.
 Exit status 1 when some runs failed (metrics.json lists them); 2, with one line naming it, when a value, the
 output folder or a file is refused or a write fails; 130 on Ctrl-C and 143 on SIGTERM, after a line saying

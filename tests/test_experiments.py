@@ -29,9 +29,13 @@ pytest_plugins = ["tests.test_experiments_support"]  # tiny_models, smoke_suite:
 REQUIRED = {"final_nmse_mean", "final_nmse_std", "final_tip_error_mm_mean", "steps_to_90pct"}
 
 
-def test_the_issue_lists_every_experiment():
+def test_the_pipeline_and_the_report_cover_every_experiment_conf_exp_defines():
+    from src.experiments.summary_sections import SECTIONS
+
     assert set(EXPERIMENTS) >= {"structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss",
                                 "baseline"}
+    assert sorted(load_params("evaluate", ROOT / "params.yaml")["experiments"]) == EXPERIMENTS
+    assert sorted(name for _, name, _ in SECTIONS) == EXPERIMENTS
 
 
 @pytest.mark.parametrize("exp", EXPERIMENTS)

@@ -17,11 +17,11 @@ import yaml
 from src.config import ROOT, load_params, load_perception_chain
 from src.core import labels as L
 from src.core.labels import MUSCLES
-from src.experiments.config import compose_config
+from src.experiments.config import compose_config, experiment_names
 from src.learning.models import Reconstructor, build_predictor, save_checkpoint
 from src.rig.sim import SimRig
 
-EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "exp").glob("*.yaml"))
+EXPERIMENTS = experiment_names()
 
 PATCH = dict(load_perception_chain()["patches"])
 ARCH = {"channels": [8, 16, 16], "kernel": 5, "hidden": 16, "dropout": 0.0}  # the real network, small for speed

@@ -14,6 +14,7 @@ from pycocotools.coco import COCO
 
 from src import smoke
 from src.config import ROOT, deep_merge, load_params
+from src.experiments.config import experiment_names
 
 
 @pytest.mark.slow
@@ -48,7 +49,7 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     learning = json.loads((ws / "reports/learning/metrics.json").read_text())
     assert {"controller_val_mae_volts", "controller_noaug_val_mae_volts_augmented_pairs"} <= set(learning)
     assert set(learning["reconstructor_val_iou"]) == {"left", "center", "right"}
-    for exp in ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline"):
+    for exp in experiment_names():
         results = json.loads((ws / f"reports/experiments/{exp}/metrics.json").read_text())["results"]
         assert results, exp
         for by_n in results.values():

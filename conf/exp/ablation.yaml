@@ -3,13 +3,8 @@
 defaults:
   - /controller@variants.paper: paper
   - /controller@variants.paper_noaug: paper_noaug
+  - _base
   - _self_
 
 name: ablation
 title: Augmentation ablation
-module_counts: [1, 2, 3, 4, 5]
-postures: [twisted, forward, rightward, leftward, backward]
-trials: 1
-conditions:
-  nominal: {}
-mask_drop: null

@@ -5,13 +5,8 @@
 defaults:
   - /controller@variants.paper: paper
   - /controller@variants.ibvs_broyden: ibvs_broyden
+  - _base
   - _self_
 
 name: baseline
 title: Baseline, IBVS with a Broyden Jacobian
-module_counts: [1, 2, 3, 4, 5]
-postures: [twisted, forward, rightward, leftward, backward]
-trials: 1
-conditions:
-  nominal: {}
-mask_drop: null

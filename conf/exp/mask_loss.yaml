@@ -5,15 +5,12 @@ defaults:
   - /controller@variants.with_reconstruction: paper
   - /controller@variants.ours_without_reconstruction: ours
   - /controller@variants.ours_with_reconstruction: ours
+  - _base
   - _self_
 
 name: mask_loss
 title: Mask loss (left channel removed)
 module_counts: [1, 3, 5]
-postures: [twisted, forward, rightward, leftward, backward]
-trials: 1
-conditions:
-  nominal: {}
 mask_drop: {channel: left}
 variants:
   without_reconstruction: {reconstruct: false}

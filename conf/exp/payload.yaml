@@ -4,16 +4,13 @@ defaults:
   - /controller@variants.ours: ours
   - /controller@variants.ours_2view: ours_2view   # does the side view read the sag the front view hardly shows?
   - /controller@variants.paper: paper
+  - _base
   - _self_
 
 name: payload
 title: Payload 0.5 kg, 5 modules
 module_counts: [5]
-postures: [twisted, forward, rightward, leftward, backward]
-trials: 1
 conditions:
-  nominal: {}
   payload:
     physics: {payload_kg: 0.5}
     instructions: Hang the 0.5 kg mass from the tip plate.
-mask_drop: null

@@ -5,15 +5,13 @@
 defaults:
   - /controller@variants.ours: ours
   - /controller@variants.paper: paper
+  - _base
   - _self_
 
 name: perturbation
 title: Visual perturbations, 5 modules
 module_counts: [5]
-postures: [twisted, forward, rightward, leftward, backward]
-trials: 1
 conditions:
-  nominal: {}
   lighting:
     scene: {light_gain: 0.9}         # mean intensity about -9 % (paper: 137.65 -> 125.25)
     instructions: Dim the room light until the mean image intensity drops by about 9 %.
@@ -23,4 +21,3 @@ conditions:
   affine:
     scene: {feedback_affine: {tx_px: 15, ty_px: 25, rot_deg: 30, ref_width_px: 1920}}
     instructions: null
-mask_drop: null

@@ -3,6 +3,7 @@
 defaults:
   - /controller@variants.ours: ours
   - /controller@variants.paper: paper
+  - _base
   - _self_
 
 name: repeatability
@@ -10,6 +11,3 @@ title: Repeatability, 5 modules, twisted
 module_counts: [5]
 postures: [twisted]
 trials: 5
-conditions:
-  nominal: {}
-mask_drop: null

@@ -7,6 +7,11 @@ from typing import Any
 from src.config import CONF_DIR
 
 
+def experiment_names() -> list[str]:
+    """The experiments conf/exp/ defines (a leading underscore marks a shared base, not an experiment)."""
+    return sorted(p.stem for p in (CONF_DIR / "exp").glob("*.yaml") if not p.stem.startswith("_"))
+
+
 def compose_config(overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
     """The composed, resolved configuration as plain dicts, e.g. `compose_config(["exp=payload", "steps=4"])`."""
     from hydra import compose, initialize_config_dir

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from src.data.atomic import write_text
-from src.experiments.summary_data import EXPERIMENTS, load_experiment, load_timings, paired_finals, paired_tip_errors
+from src.experiments.summary_data import load_experiment, load_timings, paired_finals, paired_tip_errors
 from src.experiments.summary_sections import SECTIONS, experiment_section, intro_section, ours_section, paper_section
 from src.experiments.summary_tables import perception_phrase, posture_table
 
@@ -22,7 +22,7 @@ __all__ = ["build_summary", "load_experiment", "paired_finals", "paired_tip_erro
 def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: Path | None = None,
                   learning_dir: Path | None = None) -> str:
     """Writes `out_md` (figures under `figures`) and returns its text."""
-    exps = {n: load_experiment(exp_root, n) for n in EXPERIMENTS}
+    exps = {name: load_experiment(exp_root, name) for _, name, _ in SECTIONS}
     ran = [e for e in exps.values() if e is not None]
     lines = ["# Experiments: results against the paper", ""]
     if not ran:

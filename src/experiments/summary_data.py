@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-EXPERIMENTS = ("structural", "repeatability", "ablation", "perturbation", "payload", "mask_loss", "baseline")
 PAPER = "paper"  # the variant the paper's figures describe
 NOAUG = "paper_noaug"
 OURS = "ours"  # canonical frames + near pairs + delta
