@@ -1,4 +1,4 @@
-# Each stage reads its own section of params.yaml; `make smoke` runs this file on the smoke profile.
+# Each stage reads its own section of params.yaml; `make smoke` runs this file on the smoke profile (params.smoke.yaml).
 stages:
   capture:
     # Captures the single-module voltage grid, random N = 1..5 poses and held-out poses on the rig in use.
@@ -15,7 +15,6 @@ stages:
     params:
       - profile
       - capture
-      - smoke.capture
     outs:
       - data/capture:
           persist: true   # kept across a killed run so the rerun resumes
@@ -35,7 +34,6 @@ stages:
     params:
       - profile
       - capture
-      - smoke.capture
       - capture_side
     outs:
       - data/capture_side:
@@ -56,7 +54,6 @@ stages:
     params:
       - profile
       - capture
-      - smoke.capture
       - capture_tilted
     outs:
       - data/capture_tilted:
@@ -78,7 +75,6 @@ stages:
     params:
       - profile
       - capture
-      - smoke.capture
       - capture_context
     outs:
       - data/capture_context:
@@ -121,7 +117,6 @@ stages:
       - data/coco/modules
     params:
       - module_segmenter
-      - smoke.module_segmenter
     outs:
       - models/module_segmenter.pt
     metrics:
@@ -149,7 +144,6 @@ stages:
       - data/coco/side_modules
     params:
       - module_segmenter_side
-      - smoke.module_segmenter_side
     outs:
       - models/module_segmenter_side.pt
     metrics:
@@ -185,7 +179,6 @@ stages:
         - conf/perception_chain.yaml:
             - perception_chain.patches
         - ${key}
-        - smoke.${key}
       outs:
         - ${item.out}
 
@@ -207,7 +200,6 @@ stages:
       - conf/perception_chain.yaml:
           - perception_chain.patches
       - actuator_segmenter
-      - smoke.actuator_segmenter
     outs:
       - models/actuator_segmenter.pt
     metrics:
@@ -263,7 +255,6 @@ stages:
       - data/capture/grid
     params:
       - mask_dataset
-      - smoke.mask_dataset
       - conf/perception_chain.yaml:
           - perception_chain.patches
           - perception_chain.module_score_thresh
@@ -296,7 +287,6 @@ stages:
       - data/capture_context/grid
     params:
       - mask_dataset_ours
-      - smoke.mask_dataset_ours
       - conf/perception_chain.yaml:
           - perception_chain.patches
           - perception_chain.module_score_thresh
@@ -329,7 +319,6 @@ stages:
       - data/capture_context/side
     params:
       - side_channel
-      - smoke.side_channel
       - conf/perception_chain.yaml:
           - perception_chain.module_score_thresh
     outs:
@@ -362,7 +351,6 @@ stages:
         - data/capture/poses
       params:
         - ${key}
-        - smoke.${key}
       outs:
         - ${item.out}
       metrics:
@@ -397,7 +385,6 @@ stages:
         - data/capture/poses
       params:
         - ${key}
-        - smoke.${key}
         - conf/perception_chain.yaml:
             - perception_chain.module_score_thresh
       outs:
@@ -432,7 +419,6 @@ stages:
         - ${item.data}
       params:
         - ${key}
-        - smoke.${key}
       outs:
         - models/${key}.pt
       metrics:
@@ -468,7 +454,6 @@ stages:
       - data/learning/augmented_2view.npz
     params:
       - learning_metrics
-      - smoke.learning_metrics
     metrics:
       - reports/learning/metrics.json:
           cache: false
@@ -492,7 +477,6 @@ stages:
       - models/controller_ours.pt
     params:
       - context_gap
-      - smoke.context_gap
       - conf/perception_chain.yaml:
           - perception_chain
     outs:
@@ -547,7 +531,6 @@ stages:
       params:
         - profile
         - evaluate
-        - smoke.evaluate
         - conf/perception_chain.yaml:
             - perception_chain
       outs:

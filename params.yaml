@@ -1,7 +1,6 @@
-# What `dvc repro` tracks. Each stage reads its own section. `profile: smoke` merges the
-# `smoke:` sections over these (same code paths, tiny sizes): `make smoke` runs that profile in
-# a scratch workspace, `dvc exp run -S profile=smoke` runs it here.
-profile: default
+# What `dvc repro` tracks. Each stage reads its own section. The smoke profile (params.smoke.yaml: the same
+# sections, tiny sizes) is merged over this file into a scratch workspace by `make smoke`.
+profile: default           # the profile's name, recorded with what the stages train; the smoke workspace says smoke
 
 capture:
   rig: sim                 # a config under conf/rig/ (hardware: the real robot)
@@ -223,63 +222,3 @@ evaluate:                  # every experiment on the simulated rig (step budget:
   experiments: [structural, repeatability, ablation, perturbation, payload, mask_loss, baseline]
   perception: null         # null: each controller variant's own (learned); oracle: the sim's ground truth
   overrides: []            # Hydra overrides applied to every experiment, e.g. ["steps=12"]
-
-smoke:
-  capture:
-    grid_step_v: 2.5       # 3^3 = 27
-    poses_per_n: 2
-    heldout_per_n: 1
-  module_segmenter: &smoke_segmenter
-    iterations: 4
-    warmup: 1
-    checkpoint_every: 2
-  module_segmenter_side: *smoke_segmenter
-  actuator_patches:
-    multi_module: 6
-    single_module: 2
-  actuator_patches_heldout:
-    multi_module: 4
-    single_module: 1
-  actuator_segmenter:
-    iterations: 4
-    warmup: 1
-    checkpoint_every: 2
-  mask_dataset:
-    source: oracle         # a 4-iteration segmenter finds nothing; the learned chain is still evaluated
-  augment:
-    factor: 3
-  augment_none:
-    factor: 1
-  mask_dataset_ours:
-    source: oracle
-  augment_ours:
-    factor: 3
-  side_channel:
-    source: oracle
-  augment_2view:
-    factor: 3
-  augment_ours_none:
-    factor: 1
-  augment_2view_none:
-    factor: 1
-  controller_paper: &smoke_controller
-    iterations: 6
-    batch_size: 16
-    warmup: 2
-    eval_every: 3
-  controller_paper_noaug: *smoke_controller
-  controller_ours: *smoke_controller
-  controller_ours_2view: *smoke_controller
-  reconstructor: &smoke_reconstructor
-    iterations: 4
-    batch_size: 8
-    eval_every: 2
-  reconstructor_ours: *smoke_reconstructor
-  learning_metrics:
-    pairs: 64
-  context_gap:
-    pairs: 2
-    perception: oracle
-  evaluate:
-    perception: oracle     # a 4-iteration segmenter finds no modules; the control code paths still run
-    overrides: ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]"]

@@ -1,7 +1,8 @@
 """Where configuration comes from: `params.yaml` (what `dvc repro` tracks) and `conf/` (Hydra).
 
-Every value has one home. Stages read their own section of `params.yaml`; when
-`profile: smoke`, the matching section under `smoke:` is merged over it (same keys, tiny sizes).
+Every value has one home. Stages read their own section of `params.yaml`. A profile
+(`params.smoke.yaml`: the same keys, tiny sizes) is merged over it once, into the params.yaml of a
+scratch workspace (`with_profile`, `python -m src.smoke`), so what DVC tracks there is what runs.
 Rig physics lives in `conf/rig/*.yaml` and the learned perception chain's settings in
 `conf/perception_chain.yaml`; Hydra composes both into an experiment's config, and the stages read the
 very same files, so `dvc repro` and `python -m src.run_experiment` cannot disagree.
@@ -17,7 +18,6 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF_DIR = ROOT / "conf"
-PROFILES = ("default", "smoke")
 
 
 def deep_merge(base: dict, override: dict) -> dict:
@@ -30,20 +30,28 @@ def deep_merge(base: dict, override: dict) -> dict:
     return out
 
 
-def load_params(stage: str, path: str | Path = "params.yaml", profile: str | None = None) -> dict[str, Any]:
-    """The `stage` section of params.yaml for the active profile (or `profile`), plus `profile` itself."""
+def with_profile(params: dict, profile: dict, name: str, where: str = "params.smoke.yaml") -> dict:
+    """`params` with `profile` merged over it and `profile: name` set. The profile changes values, never adds keys:
+    a key `params` lacks is refused by its path, as a typo would otherwise silently change nothing."""
+    def check(base: dict, override: dict, path: str) -> None:
+        for key, value in override.items():
+            if not isinstance(base, dict) or key not in base:
+                raise KeyError(f"{where}: {path}{key} is not a key of params.yaml")
+            if isinstance(value, dict):
+                check(base[key], value, f"{path}{key}.")
+
+    check(params, profile, "")
+    return {**deep_merge(params, profile), "profile": name}
+
+
+def load_params(stage: str, path: str | Path = "params.yaml") -> dict[str, Any]:
+    """The `stage` section of params.yaml, plus the `profile` it belongs to (default unless a workspace says)."""
     path = Path(path)
     with path.open() as f:
         params = yaml.safe_load(f) or {}
-    profile = profile or params.get("profile", "default")
-    if profile not in PROFILES:
-        raise ValueError(f"{path}: profile must be one of {PROFILES}, got {profile!r}")
     if stage not in params:
         raise KeyError(f"{path}: no section {stage!r}")
-    section = params[stage]
-    if profile != "default":
-        section = deep_merge(section, (params.get(profile) or {}).get(stage) or {})
-    return {**section, "profile": profile}
+    return {**params[stage], "profile": params.get("profile", "default")}
 
 
 def load_rig_config(name: str = "sim", overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:

@@ -2,8 +2,9 @@
 
     python -m src.smoke --dir .smoke      # what `make smoke` runs; the e2e test runs it too
 
-The workspace gets a copy of dvc.yaml, params.yaml (with `profile: smoke`), conf/ and src/, so the
-project's own data/ and models/ are never touched.
+The workspace gets a copy of dvc.yaml, conf/ and src/, and a params.yaml that is the project's with
+params.smoke.yaml merged over it (`profile: smoke`), so the project's own data/ and models/ are never
+touched and DVC tracks the values that run.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from src.config import ROOT
+from src.config import ROOT, with_profile
 
 
 def prepare(workspace: str | Path) -> Path:
@@ -28,8 +29,8 @@ def prepare(workspace: str | Path) -> Path:
         shutil.rmtree(ws / name, ignore_errors=True)
         shutil.copytree(ROOT / name, ws / name, ignore=ignore)
     shutil.copy2(ROOT / "dvc.yaml", ws / "dvc.yaml")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["profile"] = "smoke"
+    params = with_profile(yaml.safe_load((ROOT / "params.yaml").read_text()),
+                          yaml.safe_load((ROOT / "params.smoke.yaml").read_text()), "smoke")
     (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     if not (ws / ".dvc").exists():
         subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=ws, check=True)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from src.config import ROOT, load_params
+from src.config import ROOT, load_params, with_profile
 from src.core import labels as L
 from src.data.atomic import read_png
 from src.data.capture import MANIFEST, grid_plan, pose_plan, read_manifest
@@ -39,8 +39,8 @@ def test_default_plans_have_the_paper_sizes():
 
 
 def _smoke_params(tmp_path: Path) -> Path:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["profile"] = "smoke"
+    params = with_profile(yaml.safe_load((ROOT / "params.yaml").read_text()),
+                          yaml.safe_load((ROOT / "params.smoke.yaml").read_text()), "smoke")
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     return path

@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from src.config import ROOT, load_params, load_perception_chain
+from src.config import ROOT, load_params, load_perception_chain, with_profile
 from src.core import labels as L
 from src.core.labels import MUSCLES
 from src.experiments.config import compose_config, experiment_names
@@ -113,12 +113,11 @@ def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
 def smoke_params(path: Path, models: Path, **evaluate) -> Path:
     """A params file with the evaluate section proposed for params.yaml (smoke profile active)."""
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["profile"] = "smoke"
     params["evaluate"] = {"rig": "sim", "perception": None, "overrides": [], **evaluate}
-    params.setdefault("smoke", {})["evaluate"] = {
+    params = with_profile(params, {"evaluate": {
         "perception": "oracle",
         "overrides": ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]", f"models_dir={models}"],
-    }
+    }}, "smoke")
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
 

@@ -13,7 +13,7 @@ import yaml
 from pycocotools.coco import COCO
 
 from src import smoke
-from src.config import ROOT, deep_merge, load_params
+from src.config import ROOT, deep_merge, load_params, with_profile
 from src.experiments.config import experiment_names
 
 
@@ -81,13 +81,12 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
 def test_smoke_overrides_only_keys_that_exist():
     """The smoke profile changes sizes, never introduces keys: a typo there would silently do nothing."""
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
-
-    def check(default: dict, override: dict, where: str) -> None:
-        for key, value in override.items():
-            assert key in default, f"params.yaml: smoke.{where}{key} has no default counterpart"
-            if isinstance(value, dict):
-                check(default[key], value, f"{where}{key}.")
-
-    check(params, params["smoke"], "")
+    smoke_params = with_profile(params, yaml.safe_load((ROOT / "params.smoke.yaml").read_text()), "smoke")
+    assert smoke_params["profile"] == "smoke" and smoke_params["capture"]["grid_step_v"] == 2.5
+    assert smoke_params["capture"]["seed"] == params["capture"]["seed"]  # what the profile leaves, stays
+    with pytest.raises(KeyError, match=r"params.smoke.yaml: capture.grid_stepv is not a key of params.yaml"):
+        with_profile(params, {"capture": {"grid_stepv": 1.0}}, "smoke")
+    with pytest.raises(KeyError, match=r"controller_papr is not a key"):
+        with_profile(params, {"controller_papr": {"iterations": 1}}, "smoke")
     assert load_params("capture", ROOT / "params.yaml")["profile"] == "default"
     assert deep_merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 3}}) == {"a": {"b": 3, "c": 2}}

@@ -13,7 +13,7 @@ from src.stages.capture import run_capture
 
 
 def main() -> None:
-    params = load_params("capture", ROOT / "params.yaml", profile="default")
+    params = load_params("capture", ROOT / "params.yaml")
     with tempfile.TemporaryDirectory(prefix="bench_capture_") as out:
         s = run_capture(params, out)
     samples = s["grid"]["planned"] + s["poses"]["planned"]
