@@ -29,7 +29,7 @@ test-fast: venv      ## the suite without the end-to-end smoke pipeline (a few m
 	python -m pytest -q -m "not slow"
 
 lint: venv
-	ruff check src tests
+	ruff check src scripts tests
 
 docs: venv           ## rewrite the README's headline table from reports/, check every figure the docs quote
 	python -m src.docs --write --check

@@ -1,4 +1,4 @@
-"""src.analysis: measurements that explain results."""
+"""The measurement scripts (scripts/) on tiny inputs."""
 
 import json
 
@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from src.analysis.mask_resolution import mask_change, sweep, table
+from scripts.mask_resolution import mask_change, sweep, table
 
 pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
 
@@ -35,8 +35,8 @@ def test_ground_truth_masks_show_an_in_plane_bend_more_than_a_bend_in_depth(tmp_
 
 
 def test_fixed_point_runs_start_at_the_target_and_record_the_walk_away(tmp_path):
-    from src.analysis.fixed_point import drift
-    from src.analysis.fixed_point import table as drift_table
+    from scripts.fixed_point import drift
+    from scripts.fixed_point import table as drift_table
     from tests.test_experiments_support import write_constant_controller, write_reconstructor
 
     write_constant_controller(tmp_path / "controller_paper.pt", 4.0, gain=0.5)  # believes every target is 4 V
@@ -52,8 +52,8 @@ def test_fixed_point_runs_start_at_the_target_and_record_the_walk_away(tmp_path)
 
 
 def test_reachability_finds_voltages_that_make_a_known_shape_and_does_no_worse_than_open_loop():
-    from src.analysis.reachability import _shape, best_voltages, reachability
-    from src.analysis.reachability import table as reach_table
+    from scripts.reachability import _shape, best_voltages, reachability
+    from scripts.reachability import table as reach_table
     from src.experiments.config import compose_config
     from src.rig.sim import SimRig
 
@@ -74,8 +74,8 @@ def test_reachability_finds_voltages_that_make_a_known_shape_and_does_no_worse_t
 
 
 def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_shape_terms():
-    from src.analysis.condition_shape import condition_rows
-    from src.analysis.condition_shape import table as shape_table
+    from scripts.condition_shape import condition_rows
+    from scripts.condition_shape import table as shape_table
 
     def result(nmse, tip, backbone, floor=None):
         return {"final_nmse_mean": nmse, "final_tip_error_mm_mean": tip, "final_backbone_error_mm_mean": backbone,
@@ -96,7 +96,7 @@ def test_condition_shape_puts_each_condition_beside_its_nominal_in_image_and_sha
 
 
 def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_models):
-    from src.analysis.target_detections import found, table, target_detections
+    from scripts.target_detections import found, table, target_detections
 
     rows = target_detections(["exp=structural", "exp.module_counts=[2]", "exp.postures=[forward,backward]",
                               "frames_per_capture=1"], tiny_models)
@@ -115,7 +115,7 @@ def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_m
 
 
 def test_a_module_is_found_only_by_a_detection_of_its_own():
-    from src.analysis.target_detections import match_modules
+    from scripts.target_detections import match_modules
 
     top, tip = np.zeros((10, 10), bool), np.zeros((10, 10), bool)
     top[:5], tip[5:] = True, True
@@ -129,7 +129,7 @@ def test_a_module_is_found_only_by_a_detection_of_its_own():
 
 
 def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
-    from src.analysis.posture_table import load_runs
+    from scripts.posture_table import load_runs
     from src.experiments.summary import posture_table
 
     def run(n: int, posture: str, nmse: float | None, trial: int = 0, status: str = "finished",
@@ -156,7 +156,7 @@ def test_the_posture_table_shows_which_posture_holds_a_mean_up(tmp_path):
 
 
 def test_match_modules_pairs_each_true_module_with_its_own_detection():
-    from src.analysis.target_detections import match_modules
+    from scripts.target_detections import match_modules
 
     truth = [np.zeros((10, 10), bool) for _ in range(3)]
     truth[0][0:3], truth[1][4:7], truth[2][8:10] = True, True, True

@@ -197,7 +197,7 @@ class WholeBodyController(VisualController):
 
         A consistent reading asks for no step toward the image it already sees. In a chain it does: a
         module on a base tilted in depth looks like no single-module posture, and the network's reading
-        of it is biased (`src.analysis.fixed_point`: started at the target's voltages, module 2
+        of it is biased (`scripts.fixed_point`: started at the target's voltages, module 2
         of `backward` walks 2–3 V away). The bias is in both readings alike, so their difference removes
         it (w = 1), and the target is a fixed point whatever the context. What the bias also did is hold
         directions the masks hardly show (depth) near the network's prior; w < 1 keeps part of that pull.

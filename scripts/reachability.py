@@ -1,7 +1,7 @@
 """Can the robot take the target's shape at all under a condition? The best shape any voltages give.
 
-    python -m src.analysis.reachability                                    # exp=payload, its payload condition
-    python -m src.analysis.reachability --exp payload --condition payload --modules 5 \
+    python -m scripts.reachability                                    # exp=payload, its payload condition
+    python -m scripts.reachability --exp payload --condition payload --modules 5 \
         --postures twisted forward --out reports/analysis/reachability.json
 
 The experiments capture every target in the nominal scene and then control under the condition. Where the

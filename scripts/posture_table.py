@@ -1,7 +1,7 @@
 """Which target posture holds an experiment's mean up? Final normalized MSE per (series, N, posture).
 
-    python -m src.analysis.posture_table                                     # reports/experiments/structural
-    python -m src.analysis.posture_table --exp-dir reports/experiments/mask_loss --series ours paper
+    python -m scripts.posture_table                                     # reports/experiments/structural
+    python -m scripts.posture_table --exp-dir reports/experiments/mask_loss --series ours paper
 
 The summary's tables average over the target postures, and one posture that bends in depth (`backward`) can
 hold a mean up while the other four sit near the noise floor. Reads the experiment's run summaries

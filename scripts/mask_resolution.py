@@ -1,7 +1,7 @@
 """How much a single module's canonical masks change per voltage step, in ground truth and as perceived.
 
-    python -m src.analysis.mask_resolution                     # sim, oracle + learned masks, 0.5 V steps
-    python -m src.analysis.mask_resolution --out reports/analysis/mask_resolution.json \
+    python -m scripts.mask_resolution                     # sim, oracle + learned masks, 0.5 V steps
+    python -m scripts.mask_resolution --out reports/analysis/mask_resolution.json \
         --figure reports/analysis/mask_resolution.png
 
 One module on the sim rig is swept along three voltage lines: `common` (left and right together: it

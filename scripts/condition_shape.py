@@ -1,7 +1,7 @@
 """Each condition of an experiment against its nominal runs: in the image metric, and in shape.
 
-    python -m src.analysis.condition_shape                                  # the perturbation and payload records
-    python -m src.analysis.condition_shape --metrics reports/experiments/payload/metrics.json --series ours
+    python -m scripts.condition_shape                                  # the perturbation and payload records
+    python -m scripts.condition_shape --metrics reports/experiments/payload/metrics.json --series ours
 
 The image metric is the MSE of raw RGB images, so a condition that changes pixels at the target shape (a dimmer
 light, a visible mass, a transformed feedback image) lifts the lowest value it can reach there: the experiment's

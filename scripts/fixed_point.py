@@ -1,7 +1,7 @@
 """Is the target a fixed point of the controller? Runs that start at the target's own voltages.
 
-    python -m src.analysis.fixed_point                                   # ours and paper, backward, N = 1..3
-    python -m src.analysis.fixed_point --variants ours --postures backward forward --modules 2 3 \
+    python -m scripts.fixed_point                                   # ours and paper, backward, N = 1..3
+    python -m scripts.fixed_point --variants ours --postures backward forward --modules 2 3 \
         --out reports/analysis/fixed_point.json
 
 A run of the structural experiment starts from the vented robot; here it starts at the hidden target

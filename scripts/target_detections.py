@@ -1,7 +1,7 @@
 """Does the module segmenter find every module of every target an experiment will show it?
 
-    python -m src.analysis.target_detections                      # exp=structural, models/module_segmenter.pt
-    python -m src.analysis.target_detections --exp payload --models models --out reports/analysis/targets.json
+    python -m scripts.target_detections                      # exp=structural, models/module_segmenter.pt
+    python -m scripts.target_detections --exp payload --models models --out reports/analysis/targets.json
 
 A target whose modules are not all found fails every variant's run before the first step ("target image: 3
 modules detected, the robot has 4"). This renders each target exactly as the experiment does (its posture, its
