@@ -13,7 +13,7 @@ from src.control import ModuleCountError, TargetError, WholeBodyController, buil
 from src.control.ibvs import BroydenIBVS, mask_features
 from src.control.perception import FramePerception
 from src.experiments.metrics import image_mse
-from src.learning.models import Controller, MaskFiller
+from src.learning.models import MaskFiller, VoltageEstimator
 from src.perception.extractor import PatchConfig
 from src.perception.pipeline import Observation
 from src.rig.sim import SimRig
@@ -33,7 +33,7 @@ def constant(tmp_path: Path, v_hat, gain: float = 0.5, **kw) -> WholeBodyControl
     """A controller that always estimates v_hat; a NaN estimate is put in after loading (a checkpoint holding
     NaN weights is refused at load)."""
     finite = np.isfinite(v_hat).all()
-    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", v_hat if finite else 0.0, gain=gain))
+    predictor = VoltageEstimator.load(write_constant_controller(tmp_path / "c.pt", v_hat if finite else 0.0, gain=gain))
     if not finite:
         with torch.no_grad():
             predictor.model.head[-1].bias.fill_(float("nan"))
@@ -191,7 +191,7 @@ def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp
     from src.core import labels as L
     from src.perception.frames import FrameConfig
 
-    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours_2view"))
+    predictor = VoltageEstimator.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours_2view"))
     with pytest.raises(ValueError, match="canonical frame"):
         WholeBodyController(ORACLE, predictor)  # box patches for a canonical-frame network
     frame = FrameConfig.from_dict(predictor.meta["frame"])
@@ -213,7 +213,7 @@ def test_two_view_controller_adds_side_silhouettes_and_skips_a_side_miscount(tmp
 def test_a_reconstructor_from_another_frame_is_refused(tmp_path):
     from src.perception.frames import FrameConfig
 
-    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours"))
+    predictor = VoltageEstimator.load(write_constant_controller(tmp_path / "c.pt", 1.0, variant="ours"))
     perception = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH),
                                  frame=FrameConfig.from_dict(predictor.meta["frame"]))
     with pytest.raises(ValueError, match="another frame"):
@@ -250,9 +250,9 @@ def test_target_in_current_base_turns_only_the_modules_below_a_turned_one(tmp_pa
     from src.control.controller import rebase_target
     from src.perception.frames import FrameConfig
 
-    predictor = Controller.load(write_constant_controller(tmp_path / "c.pt", 0.0, variant="ours", gain=1.0))
+    predictor = VoltageEstimator.load(write_constant_controller(tmp_path / "c.pt", 0.0, variant="ours", gain=1.0))
     with pytest.raises(ValueError, match="canonical frames"):
-        WholeBodyController(ORACLE, Controller.load(write_constant_controller(tmp_path / "box.pt", 0.0)),
+        WholeBodyController(ORACLE, VoltageEstimator.load(write_constant_controller(tmp_path / "box.pt", 0.0)),
                             target_in_current_base=True)
     perception = FramePerception("oracle", patch=PatchConfig.from_dict(PATCH),
                                  frame=FrameConfig.from_dict(predictor.meta["frame"]))

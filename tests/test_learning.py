@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import torch
 
+from src.control.law import control_update
 from src.core.training import config_fingerprint, load_resume, resume_state, run_steps, warmup_cosine
 from src.learning.augment import augment, module_geometry, select_captures
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.learning.models import (
-    Controller,
     MaskFiller,
     Reconstructor,
+    VoltageEstimator,
     VoltagePredictor,
-    control_update,
     controller_input,
     reconstructor_input,
     save_checkpoint,
@@ -172,12 +172,12 @@ def test_controller_train_round_trip_and_resume(tmp_path):
     assert not resume.exists()
     ckpt = torch.load(out, weights_only=True)
     assert ckpt["meta"]["patch"]["size"] == SIZE and ckpt["meta"]["v_max"] == 5.0
-    ctrl = Controller.load(out)
+    ctrl = VoltageEstimator.load(out)
     assert ctrl.model.encoder[0].kernel_size == (5, 5)  # the checkpoint rebuilds the network it describes
     ms = synthetic_set()
     v_hat = ctrl.estimate(ms.masks[:4], ms.masks[4:8], ms.volts[:4])
     assert v_hat.shape == (4, 3) and np.isfinite(v_hat).all()
-    nxt = ctrl.next_volts(ms.masks[:4], ms.masks[4:8], ms.volts[:4])
+    nxt = control_update(ms.volts[:4], v_hat, ctrl.gain, ctrl.v_max)
     assert nxt.min() >= 0 and nxt.max() <= 5
     metrics = evaluate_controller(ctrl, ms, np.arange(10), np.arange(10, 20))
     assert {"mae_volts", "mae_common_mode_volts", "mae_differential_volts", "anchor_dependence_volts"} <= set(metrics)
@@ -242,7 +242,7 @@ def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):
     outs = []
     for v_max in (5.0, 10.0):
         save_checkpoint(tmp_path / "c.pt", model, meta | {"v_max": v_max})
-        ctrl = Controller.load(tmp_path / "c.pt")
+        ctrl = VoltageEstimator.load(tmp_path / "c.pt")
         outs.append(ctrl.estimate(masks, masks, np.array([[5.0, 5.0, 5.0]] * 2)))
     # the same network sees v/V_max = 1 vs 0.5 and scales its output by V_max: both come from the checkpoint
     model.eval()
@@ -293,7 +293,7 @@ def test_delta_controller_carries_its_frame_and_near_pairs(tmp_path):
     save_maskset(tmp_path / "s.npz", ms)
     cfg = _cfg() | {"variant": "ours", "predicts": "delta", "near_fraction": 0.5, "near_radius_v": 1.0, "gain": 1.0}
     train_controller(cfg, tmp_path / "s.npz", tmp_path / "c.pt")
-    ctrl = Controller.load(tmp_path / "c.pt")
+    ctrl = VoltageEstimator.load(tmp_path / "c.pt")
     assert ctrl.meta["frame"]["kind"] == "canonical" and ctrl.meta["near_pairs"]["fraction"] == 0.5
     assert ctrl.meta["predicts"] == "delta" and ctrl.gain == 1.0
 

@@ -25,20 +25,20 @@ from src.control.perception import FramePerception
 from src.control.variants import learned_perception_choices
 from src.experiments.config import compose_config
 from src.experiments.targets import posture_volts
-from src.learning.models import Controller, MaskFiller, Reconstructor, build_predictor
+from src.learning.models import MaskFiller, Reconstructor, VoltageEstimator, build_predictor
 from src.perception.frames import FrameConfig
 from src.rig.sim import SimRig
 
 MODELS = ROOT / "models"
 
 
-def _predictor(patch: dict, name: str = "controller_paper") -> tuple[Controller, str]:
+def _predictor(patch: dict, name: str = "controller_paper") -> tuple[VoltageEstimator, str]:
     path = MODELS / f"{name}.pt"
     if path.is_file():
-        return Controller.load(path), str(path.relative_to(ROOT))
+        return VoltageEstimator.load(path), str(path.relative_to(ROOT))
     arch = load_params("controller_paper", ROOT / "params.yaml")["arch"]  # the network the pipeline trains
     meta = {"kind": "controller", "arch": arch, "patch": patch, "v_max": 5.0, "gain": 0.5, "predicts": "absolute"}
-    return Controller(build_predictor(meta), meta), "random weights (models/controller_paper.pt not there yet)"
+    return VoltageEstimator(build_predictor(meta), meta), "random weights (models/controller_paper.pt not there yet)"
 
 
 def _filler() -> tuple[MaskFiller, str]:
@@ -117,7 +117,7 @@ def _ours_latency(choices: dict, cfg: dict, postures: dict, repeats: int) -> tup
     path, filler_path = MODELS / "controller_ours.pt", MODELS / "reconstructor_ours.pt"
     if not (path.is_file() and filler_path.is_file()):
         return None, "models/controller_ours.pt or reconstructor_ours.pt not there yet"
-    predictor, filler = Controller.load(path), MaskFiller.load(filler_path)
+    predictor, filler = VoltageEstimator.load(path), MaskFiller.load(filler_path)
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
                                  actuator_ckpt=MODELS / "actuator_segmenter.pt",
                                  frame=FrameConfig.from_dict(predictor.meta["frame"]), **choices)

@@ -16,9 +16,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from src.control.law import control_update
 from src.control.perception import FramePerception
 from src.core.labels import MUSCLES
-from src.learning.models import Controller, MaskFiller, control_update
+from src.learning.models import MaskFiller, VoltageEstimator
 from src.perception.frames import FrameConfig
 from src.perception.pipeline import Observation
 from src.rig.base import Frame, Rig
@@ -95,7 +96,7 @@ class VisualController(ABC):
 class WholeBodyController(VisualController):
     """The paper's controller: one voltage predictor shared by every module patch."""
 
-    def __init__(self, perception: FramePerception, predictor: Controller, *, filler: MaskFiller | None = None,
+    def __init__(self, perception: FramePerception, predictor: VoltageEstimator, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
                  target_in_current_base: bool = False, null_step_weight: float = 0.0,
                  gain_decay_steps: float | None = None, name: str = "") -> None:

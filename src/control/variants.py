@@ -16,7 +16,7 @@ from src.control.controller import VisualController, WholeBodyController
 from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
 from src.data.atomic import LoadError
-from src.learning.models import Controller, MaskFiller
+from src.learning.models import MaskFiller, VoltageEstimator
 from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
 
@@ -82,7 +82,7 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
            drop_channel: int | None, chain: dict, cache: dict) -> VisualController:
     if kind == "learned":
-        predictor = Controller.load(models / variant["checkpoint"])
+        predictor = VoltageEstimator.load(models / variant["checkpoint"])
         # the predictor's patches must be cut the way its training patches were: the checkpoint says how
         patch = PatchConfig.from_dict(predictor.meta["patch"])
         filler = MaskFiller.load(models / (variant.get("reconstructor") or "reconstructor.pt")) \

@@ -141,8 +141,9 @@ def build_predictor(meta: dict) -> VoltagePredictor:
                             float(arch["dropout"]), arch.get("input_size"), int(arch.get("kernel", 3)))
 
 
-class Controller:
-    """Run-time voltage predictor: masks and volts in, the next command out (one batched pass)."""
+class VoltageEstimator:
+    """A trained voltage predictor at run time: masks and volts in, v̂ per module out (one batched pass). The control
+    law that turns v̂ into a command is the controller's (src/control/law.py)."""
 
     def __init__(self, model: VoltagePredictor, meta: dict, device: str | torch.device = "cpu") -> None:
         self.model, self.meta, self.device = model.to(device).eval(), meta, torch.device(device)
@@ -151,10 +152,10 @@ class Controller:
         self.patch_size = int(meta["patch"]["size"])
 
     @classmethod
-    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> Controller:
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> VoltageEstimator:
         ckpt = _load(path, "controller", device)
 
-        def make() -> Controller:
+        def make() -> VoltageEstimator:
             model = build_predictor(ckpt["meta"])
             model.load_state_dict(ckpt["state_dict"])
             return cls(model, ckpt["meta"], device)
@@ -171,20 +172,6 @@ class Controller:
         if self.meta.get("predicts", "absolute") == "delta":
             out = v + out
         return out.cpu().numpy().astype(float)
-
-    def next_volts(self, current: np.ndarray, target: np.ndarray, volts: np.ndarray,
-                   gain: float | None = None) -> np.ndarray:
-        """v ← clip(v + K (v̂ − v), 0, V_max)."""
-        volts = np.asarray(volts, float)
-        v_hat = self.estimate(current, target, volts)
-        return control_update(volts, v_hat, self.gain if gain is None else gain, self.v_max)
-
-
-def control_update(volts: np.ndarray, v_hat: np.ndarray, gain: float, v_max: float) -> np.ndarray:
-    """The paper's first-order update with clipping; a non-finite estimate holds that muscle's voltage."""
-    volts, v_hat = np.asarray(volts, float), np.asarray(v_hat, float)
-    v_hat = np.where(np.isfinite(v_hat), v_hat, volts)
-    return np.clip(volts + gain * (v_hat - volts), 0.0, v_max)
 
 
 class MaskFiller:

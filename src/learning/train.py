@@ -27,9 +27,9 @@ from src.core.labels import MUSCLES
 from src.core.training import config_fingerprint, load_resume, report, resume_state, run_steps, warmup_cosine
 from src.learning.maskset import MaskSet, load_maskset, unpack
 from src.learning.models import (
-    Controller,
     MaskFiller,
     Reconstructor,
+    VoltageEstimator,
     build_predictor,
     controller_input,
     reconstructor_input,
@@ -144,7 +144,7 @@ def _controller_meta(cfg: dict, ms: MaskSet, meta: dict) -> dict:
 
 def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: str | Path | None = None,
                      on_eval: Callable[[dict], None] | None = None, device: str | torch.device = "cpu") -> dict:
-    """Train the voltage predictor on a mask set; saves a `Controller` checkpoint to `out`."""
+    """Train the voltage predictor on a mask set; saves a `VoltageEstimator` checkpoint to `out`."""
     data, out, device = Path(data), Path(out), torch.device(device)
     ms, train_idx, val_idx, meta = _setup(cfg, data)
     meta = _controller_meta(cfg, ms, meta)
@@ -205,7 +205,7 @@ def _controller_val(model, ms, volts, pairs, v_max, predicts, loss_fn, device) -
     return float(sum(losses) / n), float(np.concatenate(errs).mean())
 
 
-def evaluate_controller(controller: Controller, ms: MaskSet, anchors: np.ndarray, partners: np.ndarray,
+def evaluate_controller(controller: VoltageEstimator, ms: MaskSet, anchors: np.ndarray, partners: np.ndarray,
                         seed: int = 0) -> dict:
     """MAE of v̂ against the partner's voltage on given pairs (unpacked `ms`), split into common mode
     (mean of the three voltages) and differential part; anchor dependence = MAE with the anchors

@@ -26,7 +26,7 @@ from src.config import load_params
 from src.data import atomic
 from src.learning.augment import LEVEL, capture_of
 from src.learning.maskset import MaskSet, load_maskset
-from src.learning.models import Controller, MaskFiller
+from src.learning.models import MaskFiller, VoltageEstimator
 from src.learning.train import PairSampler, evaluate_controller, reconstruction_scores, split_by_base
 from src.perception.segmenter import default_device
 
@@ -42,7 +42,7 @@ def paper_controllers(models: Path, clean: MaskSet, augmented: MaskSet, p: dict,
     """The paper's controllers (with and without augmentation) on random held-out pairs."""
     n = int(p["pairs"])
     for name, key in (("controller_paper", "controller"), ("controller_paper_noaug", "controller_noaug")):
-        ctrl = Controller.load(models / f"{name}.pt", device)
+        ctrl = VoltageEstimator.load(models / f"{name}.pt", device)
         for suffix, ms in (("", clean), ("_augmented_pairs", augmented)):
             idx = held_out(ms, ctrl.meta)
             res = evaluate_controller(ctrl, ms, rng.choice(idx, n), rng.choice(idx, n), int(p["seed"]))
@@ -50,7 +50,7 @@ def paper_controllers(models: Path, clean: MaskSet, augmented: MaskSet, p: dict,
             metrics[f"{key}_val{suffix or '_clean_pairs'}"] = res
 
 
-def our_controller(ctrl: Controller, variant: str, suffix: str, ms: MaskSet, p: dict, rng: np.random.Generator,
+def our_controller(ctrl: VoltageEstimator, variant: str, suffix: str, ms: MaskSet, p: dict, rng: np.random.Generator,
                    metrics: dict) -> None:
     """One of our controllers on one of its mask sets: random and near pairs, and on the clean set the
     level-grid and passive-neighbour subsets too."""
@@ -85,7 +85,7 @@ def our_controllers(models: Path, data: Path, p: dict, rng: np.random.Generator,
         ckpt = models / f"controller_{variant}.pt"
         if not (ckpt.is_file() and base_set.is_file() and aug_set.is_file()):
             continue
-        ctrl = Controller.load(ckpt, device)
+        ctrl = VoltageEstimator.load(ckpt, device)
         for suffix, ms_path in (("", base_set), ("_augmented_pairs", aug_set)):
             our_controller(ctrl, variant, suffix, load_maskset(ms_path), p, rng, metrics)
 
