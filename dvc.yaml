@@ -497,6 +497,8 @@ stages:
         - src/control
         - src/core
         - src/data/atomic.py
+        - src/data/capture.py
+        - src/data/labelme.py
         - src/experiments/conditions.py
         - src/experiments/config.py
         - src/experiments/metrics.py

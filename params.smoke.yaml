@@ -58,4 +58,5 @@ context_gap:
   perception: oracle
 evaluate:
   perception: oracle     # a 4-iteration segmenter finds no modules; the control code paths still run
-  overrides: ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]"]
+  overrides: ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]",
+              "exp.random_targets.per_n=1"]

@@ -9,3 +9,5 @@ defaults:
 
 name: structural
 title: Structural reconfiguration
+random_targets:
+  per_n: 15               # with the five named postures, 20 targets per N for each interval

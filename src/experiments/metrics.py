@@ -85,6 +85,59 @@ def mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
 
 
+RANDOM = "random"  # the name stem of a seeded random target (random_00, random_01, ...; plan.random_targets)
+
+
+def is_random(posture: str) -> bool:
+    return posture.startswith(f"{RANDOM}_")
+
+
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0  # fixed: the same runs give the same interval
+NOISE = "within noise"
+
+
+def bootstrap_ci(values: list[float] | np.ndarray, level: float = 0.95) -> list[float] | None:
+    """Percentile-bootstrap interval of the mean of `values` (one per target); None without values."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+    if len(v) == 0:
+        return None
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = v[rng.integers(0, len(v), (BOOTSTRAP_RESAMPLES, len(v)))].mean(1)
+    tail = 100 * (1 - level) / 2
+    return [round(float(np.percentile(means, tail)), 4), round(float(np.percentile(means, 100 - tail)), 4)]
+
+
+def per_target(runs: list[dict], key: str) -> dict[str, float]:
+    """Posture → the mean of `key` over its finished runs (trials): the unit an interval resamples."""
+    groups: dict[str, list[float]] = {}
+    for r in runs:
+        if r["status"] == "finished" and r.get(key) is not None and math.isfinite(r[key]):
+            groups.setdefault(r["posture"], []).append(float(r[key]))
+    return {posture: float(np.mean(v)) for posture, v in groups.items()}
+
+
+def paired_difference(runs_a: list[dict], runs_b: list[dict], key: str = "final_nmse",
+                      scale_b: float = 1.0) -> dict | None:
+    """Mean over the targets both finished of `a − scale_b · b`, with its bootstrap interval and the target count."""
+    a, b = per_target(runs_a, key), per_target(runs_b, key)
+    both = sorted(set(a) & set(b))
+    if not both:
+        return None
+    d = [a[t] - scale_b * b[t] for t in both]
+    return {"mean": round(float(np.mean(d)), 4), "ci95": bootstrap_ci(d), "targets": len(both)}
+
+
+def interval_verdict(ci: list[float] | None, line: float, below: bool = True) -> str | None:
+    """"met" when the whole interval lies on the good side of `line` (below it, or above when `below` is False),
+    "missed" when it lies wholly on the other side, "within noise" when it straddles; None without an interval."""
+    if ci is None:
+        return None
+    low, high = (ci[0], ci[1]) if below else (-ci[1], -ci[0])
+    line = line if below else -line
+    return "met" if high <= line else "missed" if low > line else NOISE
+
+
 def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
@@ -108,6 +161,9 @@ def aggregate(runs: list[dict]) -> dict:
         tip_m, tip_s = mean_std([r["final_tip_error_mm"] for r in rs])
         results.setdefault(series, {})[str(n)] = {
             "final_nmse_mean": _r(nmse_m), "final_nmse_std": _r(nmse_s),
+            "final_nmse_ci95": bootstrap_ci(list(per_target(rs, "final_nmse").values())),
+            "final_tip_error_mm_ci95": bootstrap_ci(list(per_target(rs, "final_tip_error_mm").values())),
+            "targets": len({r["posture"] for r in rs}),
             "final_tip_error_mm_mean": _r(tip_m, 2), "final_tip_error_mm_std": _r(tip_s, 2),
             "final_backbone_error_mm_mean": _r(mean_std([r["final_backbone_error_mm"] for r in rs])[0], 2),
             "final_iou_mean": _r(mean_std([r["final_iou_mean"] for r in rs])[0]),

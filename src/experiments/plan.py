@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from src.control import TargetError, VisualController
+from src.data.capture import pose_plan
 from src.experiments.conditions import NOMINAL
+from src.experiments.metrics import RANDOM
 from src.experiments.outputs import safe_name
 from src.experiments.targets import CUSTOM, image_frame, posture_volts, user_voltages
 from src.rig import Frame
@@ -78,7 +80,19 @@ def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[Pl
             raise TargetError(f"target.image {target['image']}: {n} modules detected (expected 1..5)")
         log.info("target.image %s: %d modules", target["image"], n)
         return [(n, CUSTOM, None, frame)]
-    return [(n, p, posture_volts(cfg["postures"], p, n, v_max), None)
-            for n in exp["module_counts"] for p in exp["postures"]]
+    named = [(n, p, posture_volts(cfg["postures"], p, n, v_max), None)
+             for n in exp["module_counts"] for p in exp["postures"]]
+    return named + random_targets(exp, v_max)  # after the named ones: their places, and so their streams, stay
+
+
+def random_targets(exp: dict, v_max: float) -> list[PlannedTarget]:
+    """`random_targets.per_n` seeded random poses per module count, drawn as the capture draws its poses (a share
+    common to all modules mixed with one per module) from a seed no capture uses, so never trained on."""
+    spec = exp.get("random_targets") or {}
+    per_n = int(spec.get("per_n") or 0)
+    if per_n == 0:
+        return []
+    plan = pose_plan(per_n, exp["module_counts"], v_max, int(spec["seed"]), tuple(spec["coherence"]))
+    return [(s.n_modules, f"{RANDOM}_{i % per_n:02d}", np.array(s.volts, float), None) for i, s in enumerate(plan)]
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from src.data.atomic import read_png
 from src.experiments import metrics as M
 from src.experiments import plots
+from src.experiments.metrics import is_random
 
 
 def curves_for(exp: dict, keep: Callable[[str, int], str | None]) -> dict[str, dict]:
@@ -44,7 +45,7 @@ def _run_note(run: dict | None) -> str:
 def overlay_figure(path: Path, exp: dict, rows: list[tuple[str, Callable[[dict], bool]]],
                    which: str = "final") -> Path | None:
     """A grid of overlays: one row per (label, predicate on a run summary), one column per posture."""
-    present = {r["posture"] for r in exp["runs"]}
+    present = {r["posture"] for r in exp["runs"] if not is_random(r["posture"])}  # the named ones: a readable grid
     postures = [p for p in exp["metrics"].get("postures", []) if p in present] or sorted(present)
     cells, labels, notes = [], [], []
     for label, pred in rows:

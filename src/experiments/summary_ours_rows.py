@@ -6,6 +6,7 @@ Each criterion is one constant below, read by both the test and the printed text
 
 from __future__ import annotations
 
+from src.experiments.metrics import NOISE, interval_verdict, paired_difference
 from src.experiments.summary_data import (
     IBVS,
     MASK_WITH,
@@ -24,7 +25,17 @@ from src.experiments.summary_data import (
     top,
     variant_setting,
 )
-from src.experiments.summary_tables import fmt, pm, verdict
+from src.experiments.summary_tables import (
+    difference_text,
+    fmt,
+    interval_word,
+    margin,
+    margin_word,
+    nominal_runs,
+    pm,
+    verdict,
+    with_interval,
+)
 
 N1_NMSE_MAX = 0.05
 BELOW_PAPER_MIN = 0.3  # the fraction by which ours must end below paper at every N ≥ 2
@@ -64,30 +75,46 @@ def _without_floor(x: float | None, floor: float | None) -> str:
     return "–" if x is None or floor is None or floor >= 1 else fmt((x - floor) / (1 - floor), 3)
 
 
+def _ci(st: dict | None, series: str, n: int, key: str = "final_nmse") -> list[float] | None:
+    r = result(st, series, n)
+    return None if r is None else r.get(f"{key}_ci95")
+
+
 def n1_row(st: dict | None) -> str:
     r1, p1 = finals_by_n(st, OURS).get(1), finals_by_n(st, PAPER).get(1)
     at_1 = result(st, OURS, 1)
     floor = None if at_1 is None else at_1["noise_floor_nmse_mean"]
-    return (f"| N = 1 final NMSE (the metric's noise floor here: {fmt(floor, 3)}; in brackets with the floor "
-            f"subtracted) | {fmt(r1, 3)} ({_without_floor(r1, floor)}) | {fmt(p1, 3)} "
+    return (f"| N = 1 final NMSE [95 % interval] (the metric's noise floor here: {fmt(floor, 3)}; in brackets with "
+            f"the floor subtracted) | {with_interval(at_1, nd=3)} ({_without_floor(r1, floor)}) | {fmt(p1, 3)} "
             f"({_without_floor(p1, floor)}) | ≤ {N1_NMSE_MAX:g} | "
-            f"{verdict(None if r1 is None else r1 <= N1_NMSE_MAX)} |")
+            f"{interval_word(interval_verdict(_ci(st, OURS, 1), N1_NMSE_MAX))} |")
+
+
+def _below_paper(st: dict | None, n: int) -> dict | None:
+    """ours − (1 − BELOW_PAPER_MIN) · paper, paired on the targets both finished: below zero, ours is lower by
+    at least the fraction."""
+    runs = [] if st is None else st["runs"]
+    return paired_difference(nominal_runs({"runs": runs}, OURS, n), nominal_runs({"runs": runs}, PAPER, n),
+                             scale_b=1 - BELOW_PAPER_MIN)
 
 
 def below_paper_row(st: dict | None) -> str:
     paired = {n: v for n, v in paired_finals(st, OURS, PAPER).items() if n >= 2}
     below = {n: 1 - o / p for n, (o, p, _) in paired.items() if p > 0}
-    listed = ", ".join(f"N={n}: {100 * below[n]:.0f} % ({paired[n][0]:.2f} vs {paired[n][1]:.2f}, "
-                       f"{paired[n][2]} postures)" for n in sorted(below)) or "–"
-    ok = None if not below else all(b >= BELOW_PAPER_MIN for b in below.values())
-    return (f"| N ≥ 2: ours below paper (postures both finished) | {listed} | – | "
-            f"≥ {100 * BELOW_PAPER_MIN:.0f} % lower at every N | {verdict(ok)} |")
+    margins = {n: _below_paper(st, n) for n in sorted(below)}
+    listed = ", ".join(f"N={n}: {100 * below[n]:.0f} % ({paired[n][0]:.2f} vs {paired[n][1]:.2f}; margin "
+                       f"{difference_text(margins[n], 2)})" for n in sorted(below)) or "–"
+    words = [interval_verdict(m["ci95"], 0.0) for m in margins.values() if m is not None]
+    word = None if not words else "missed" if "missed" in words else NOISE if NOISE in words else "met"
+    return (f"| N ≥ 2: ours below paper (targets both finished; margin: ours − {1 - BELOW_PAPER_MIN:g} × paper, "
+            f"paired) | {listed} | – | ≥ {100 * BELOW_PAPER_MIN:.0f} % lower at every N | {interval_word(word)} |")
 
 
 def goal_rows(st: dict | None) -> list[str]:
-    ours, paper = finals_by_n(st, OURS), finals_by_n(st, PAPER)
-    return [f"| goal: N = {n} final NMSE | {fmt(ours.get(n))} | {fmt(paper.get(n))} | ≤ {goal} | "
-            f"{verdict(None if ours.get(n) is None else ours[n] <= goal)} |" for n, goal in GOALS]
+    paper = finals_by_n(st, PAPER)
+    return [f"| goal: N = {n} final NMSE [95 % interval] | {with_interval(result(st, OURS, n))} | "
+            f"{fmt(paper.get(n))} | ≤ {goal} | {interval_word(interval_verdict(_ci(st, OURS, n), goal))} |"
+            for n, goal in GOALS]
 
 
 def _tip5(st: dict | None, series: str) -> float | None:
@@ -99,11 +126,12 @@ def two_view_rows(st: dict | None) -> list[str]:
     two = finals_by_n(st, OURS_2VIEW)
     rows = [f"| ours_2view final NMSE | {', '.join(f'N={n}: {fmt(v)}' for n, v in sorted(two.items()))} | – | "
             "reported beside ours | – |"] if two else []
-    tip = _tip5(st, OURS_2VIEW)
-    rows.append(f"| goal: N = 5 tip error, two views | ours_2view {fmt(tip, 1)} mm (ours, one view: "
+    tip_word = interval_verdict(_ci(st, OURS_2VIEW, 5, "final_tip_error_mm"), TWO_VIEW_TIP_MM_MAX)
+    rows.append(f"| goal: N = 5 tip error [95 % interval], two views | ours_2view "
+                f"{with_interval(result(st, OURS_2VIEW, 5), 'final_tip_error_mm', 1)} mm (ours, one view: "
                 f"{fmt(_tip5(st, OURS), 1)} mm) | {fmt(_tip5(st, PAPER), 1)} mm | "
                 f"≤ {TWO_VIEW_TIP_MM_MAX} mm with two views | "
-                f"{verdict(None if tip is None else tip <= TWO_VIEW_TIP_MM_MAX)} |")
+                f"{interval_word(tip_word)} |")
     return rows
 
 
@@ -123,13 +151,22 @@ def repeatability_row(rep: dict | None) -> str:
             f"std ≤ {REPEAT_STD_MAX:g} | {verdict(None if rr is None else rr['final_nmse_std'] <= REPEAT_STD_MAX)} |")
 
 
-def _mask_loss_nmse_row(ml: dict, n: int, normal: float) -> str:
+def _mask_loss_nmse_row(ml: dict, st: dict | None, n: int, normal: float) -> str:
+    """Both margins paired on the same targets: with − 1.5 × normal (structural) below zero, and without − with
+    − the worsening above zero."""
     with_, without = finals_by_n(ml, OURS_MASK_WITH)[n], finals_by_n(ml, OURS_MASK_WITHOUT)[n]
-    ok = with_ <= MASK_WITH_FACTOR * max(normal, 1e-9) and without >= with_ + MASK_WORSE_NMSE
-    return (f"| mask loss N={n}: with → without reconstruction (normal {fmt(normal)}) | "
-            f"{fmt(with_)} → {fmt(without)} | {fmt(finals_by_n(ml, MASK_WITH).get(n))} → "
-            f"{fmt(finals_by_n(ml, MASK_WITHOUT).get(n))} | with ≤ {MASK_WITH_FACTOR:g}× normal, without clearly "
-            f"worse (≥ +{MASK_WORSE_NMSE:g}) | {verdict(ok)} |")
+    kept = margin(ml, OURS_MASK_WITH, OURS, n, scale_b=MASK_WITH_FACTOR, exp_b=st)
+    worse = margin(ml, OURS_MASK_WITHOUT, OURS_MASK_WITH, n)
+    if worse is not None:  # without − with − MASK_WORSE_NMSE, for the interval rule against zero
+        worse = {**worse, "mean": round(worse["mean"] - MASK_WORSE_NMSE, 4),
+                 "ci95": [round(c - MASK_WORSE_NMSE, 4) for c in worse["ci95"]]}
+    words = {margin_word(kept), margin_word(worse, above=True)}
+    word = next(w for w in ("**missed**", "within noise", "not measured", "**met**") if w in words)
+    return (f"| mask loss N={n}: with → without reconstruction (normal {fmt(normal)}; margins: with − "
+            f"{MASK_WITH_FACTOR:g} × normal {difference_text(kept, 2)}, without − with − {MASK_WORSE_NMSE:g} "
+            f"{difference_text(worse, 2)}) | {fmt(with_)} → {fmt(without)} | "
+            f"{fmt(finals_by_n(ml, MASK_WITH).get(n))} → {fmt(finals_by_n(ml, MASK_WITHOUT).get(n))} | with ≤ "
+            f"{MASK_WITH_FACTOR:g}× normal, without clearly worse (≥ +{MASK_WORSE_NMSE:g}) | {word} |")
 
 
 def _mask_loss_shape_rows(ml: dict, st: dict | None, n: int) -> list[str]:
@@ -147,27 +184,26 @@ def _mask_loss_shape_rows(ml: dict, st: dict | None, n: int) -> list[str]:
     return [f"| mask loss N={n}, shape: final tip error with → without reconstruction (postures all "
             f"finished) | {tip_with[0]:.1f} → {tip_without[0]:.1f} mm (normal {tip_with[1]:.1f} mm, "
             f"{counts} postures) | {paper_shape} | with ≤ {MASK_WITH_FACTOR:g}× normal | "
-            f"{verdict(tip_with[0] <= MASK_WITH_FACTOR * tip_with[1])} |"]
+            f"{margin_word(margin(ml, OURS_MASK_WITH, OURS, n, 'final_tip_error_mm', MASK_WITH_FACTOR, st))} |"]
 
 
 def mask_loss_rows(ml: dict | None, st: dict | None) -> list[str]:
     ours = finals_by_n(st, OURS)
     rows = []
     for n in sorted(set(finals_by_n(ml, OURS_MASK_WITHOUT)) & set(finals_by_n(ml, OURS_MASK_WITH)) & set(ours)):
-        rows += [_mask_loss_nmse_row(ml, n, ours[n]), *_mask_loss_shape_rows(ml, st, n)]
+        rows += [_mask_loss_nmse_row(ml, st, n, ours[n]), *_mask_loss_shape_rows(ml, st, n)]
     return rows
 
 
 def _condition_nmse_row(exp: dict | None, cond: str, n: int | None, nominal: dict | None) -> str:
     rc = result(exp, f"{OURS}:{cond}", n) if n else None
     pc = result(exp, f"{PAPER}:{cond}", n) if n else None
-    ok = None if rc is None or nominal is None else \
-        rc["final_nmse_mean"] <= CONDITION_FACTOR * nominal["final_nmse_mean"]
+    word = margin_word(margin(exp, f"{OURS}:{cond}", OURS, n, scale_b=CONDITION_FACTOR)) if n else "not measured"
     scene = None if rc is None else rc.get("scene_change_nmse_mean")
     scored = "" if scene is None else (f" (against the target captured under {cond}; the scene alone adds "
                                        f"{fmt(scene)} against the nominal one)")
     return (f"| {cond} (N={n}, nominal {pm(nominal)}) | {pm(rc)} | {pm(pc)} | ≤ {CONDITION_FACTOR:g}× nominal"
-            f"{scored} | {verdict(ok)} |")
+            f"{scored} | {word} |")
 
 
 def _condition_shape_row(exp: dict | None, cond: str, n: int | None) -> str:
@@ -182,9 +218,11 @@ def _condition_shape_row(exp: dict | None, cond: str, n: int | None) -> str:
     scene = None if rc is None else rc.get("scene_change_nmse_mean")
     floor = None if rc is None else rc.get("condition_floor_nmse_mean")
     why = "" if scene is not None else f" (under {cond} the target's own voltages already give NMSE {fmt(floor)})"
+    word = margin_word(margin(exp, f"{OURS}:{cond}", OURS, n, "final_tip_error_mm", CONDITION_FACTOR)) \
+        if n else "not measured"
     return (f"| {cond}, shape: final tip error (N={n}, postures both finished) | {shape} | "
             f"{'–' if pt is None else f'{pt[0]:.0f} vs {pt[1]:.0f} mm'} | ≤ {CONDITION_FACTOR:g}× nominal{why} | "
-            f"{verdict(None if ot is None else ot[0] <= CONDITION_FACTOR * ot[1])} |")
+            f"{word} |")
 
 
 def condition_rows(exp: dict | None, conds: tuple[str, ...]) -> list[str]:

@@ -14,7 +14,14 @@ from src.experiments.summary_data import NOAUG, OURS, OURS_2VIEW, PAPER, PAYLOAD
 from src.experiments.summary_figures import curves_for, figure_link, overlay_figure
 from src.experiments.summary_ours_rows import ours_intro, ours_rows
 from src.experiments.summary_paper_rows import PAPER_N5_NMSE, PAPER_REPEAT_NMSE, paper_rows
-from src.experiments.summary_tables import breakdown_table, fmt, per_n_table, perception_phrase, posture_table
+from src.experiments.summary_tables import (
+    breakdown_table,
+    fmt,
+    paired_table,
+    per_n_table,
+    perception_phrase,
+    posture_table,
+)
 
 Body = Callable[[dict, Path, Path], list[str]]
 
@@ -30,7 +37,10 @@ def intro_section(ran: list[dict]) -> list[str]:
             "mean ± std (sample) over target postures (or trials). \"Steps to 90 %\": first step of the mean "
             "curve reaching 90 % of its final reduction. The noise floor is MSE between two captures of the "
             "target pose, divided by the run's initial MSE: no controller can go below it. Tip/backbone "
-            "errors (mm) and silhouette IoU are sim ground truth the paper could not measure.", ""]
+            "errors (mm) and silhouette IoU are sim ground truth the paper could not measure. Intervals are 95 % "
+            "percentile-bootstrap intervals of the mean over targets (named postures and seeded random poses); a "
+            "verdict on a line reads **met** when the interval lies on its good side, **missed** when it lies on "
+            "the other, and within noise when it straddles the line.", ""]
 
 
 def paper_section(exps: dict[str, dict | None], timings: dict) -> list[str]:
@@ -69,6 +79,11 @@ def structural(exp: dict, figures: Path, md_dir: Path) -> list[str]:
                                 "per N (mean ± std over postures)", reference=PAPER_N5_NMSE,
                                 reference_label="paper, N=5 final") if curves else None
         lines.extend([figure_link(fig, md_dir, f"structural curves, {v}"), ""])
+    pairs = [(a, b) for a, b in ((OURS, PAPER), (OURS_2VIEW, OURS), (OURS_2VIEW, PAPER)) if {a, b} <= set(variants)]
+    if pairs:
+        lines.extend(["Final normalized MSE, paired on the targets both finished (trials averaged): the mean "
+                      "difference with its 95 % bootstrap interval; below zero, the first ends closer to its "
+                      "targets.", "", *paired_table(exp, pairs), ""])
     lines.extend([*per_n_table(exp, variants), "", "Per-module breakdown (final step, mean over postures):", "",
                   *breakdown_table(exp, variants), "", "Final normalized MSE by target posture (trials averaged):",
                   "", *posture_table(exp["runs"], variants, exp["metrics"].get("postures")), ""])

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from src.experiments.metrics import NOISE, interval_verdict, is_random, paired_difference
 from src.experiments.summary_data import PAPER, result
 
 
@@ -22,7 +23,61 @@ def pm(r: dict | None, key: str = "final_nmse", nd: int = 2) -> str:
 
 
 def verdict(ok: bool | None) -> str:
-    return "not measured" if ok is None else ("**met**" if ok else "**not met**")
+    """A verdict on a figure without an interval (a spread over trials of one target, a trend)."""
+    return "not measured" if ok is None else ("**met**" if ok else "**missed**")
+
+
+def interval_word(word: str | None) -> str:
+    """A verdict by the interval rule (metrics.interval_verdict): met, missed, or within noise."""
+    return "not measured" if word is None else word if word == NOISE else f"**{word}**"
+
+
+def with_interval(r: dict | None, key: str = "final_nmse", nd: int = 2) -> str:
+    """"mean [low, high]": the mean and its 95 % bootstrap interval over targets; "–" when there is none."""
+    if r is None or r.get(f"{key}_mean") is None:
+        return "–"
+    ci = r.get(f"{key}_ci95")
+    interval = "" if ci is None else f" [{ci[0]:.{nd}f}, {ci[1]:.{nd}f}]"
+    return f"{r[f'{key}_mean']:.{nd}f}{interval}"
+
+
+def difference_text(d: dict | None, nd: int = 3) -> str:
+    """A paired difference: "+0.012 [−0.004, +0.030] (20 targets)"."""
+    if d is None:
+        return "–"
+    lo, hi = d["ci95"]
+    return f"{d['mean']:+.{nd}f} [{lo:+.{nd}f}, {hi:+.{nd}f}] ({d['targets']} targets)"
+
+
+def series_runs(exp: dict | None, series: str, n: int) -> list[dict]:
+    return [] if exp is None else [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n]
+
+
+def margin(exp: dict | None, a: str, b: str, n: int, key: str = "final_nmse", scale_b: float = 1.0,
+           exp_b: dict | None = None) -> dict | None:
+    """`a − scale_b · b` at N = n, paired on the targets both finished (`b`'s runs from `exp_b` if given)."""
+    return paired_difference(series_runs(exp, a, n), series_runs(exp if exp_b is None else exp_b, b, n), key, scale_b)
+
+
+def margin_word(m: dict | None, above: bool = False) -> str:
+    """The interval rule on a margin: met when it lies below zero (above zero with `above`)."""
+    return interval_word(None if m is None else interval_verdict(m["ci95"], 0.0, below=not above))
+
+
+def nominal_runs(exp: dict, series: str, n: int) -> list[dict]:
+    return [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n
+            and r.get("condition", "nominal") == "nominal"]
+
+
+def paired_table(exp: dict, pairs: list[tuple[str, str]]) -> list[str]:
+    """Per N, the final normalized MSE of `a` minus that of `b` on the targets both finished (trials averaged),
+    with its 95 % bootstrap interval: below zero, `a` ends closer to its targets."""
+    ns = sorted({int(r["n_modules"]) for r in exp["runs"]})
+    lines = ["| a − b | " + " | ".join(f"N = {n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
+    for a, b in pairs:
+        cells = [difference_text(paired_difference(nominal_runs(exp, a, n), nominal_runs(exp, b, n))) for n in ns]
+        lines.append(f"| {a} − {b} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def n_note(n: int | None, exp: dict | None = None, series: str = PAPER) -> str:
@@ -56,9 +111,9 @@ def per_n_table(exp: dict, series: list[str], condition_floor: bool = False, sce
     ns = sorted({int(n) for s in series for n in exp["metrics"]["results"].get(s, {})})
     extra = (" condition floor (NMSE) |" if condition_floor else "") + (
         " scene alone, against the nominal target (NMSE) |" if scene_change else "")
-    lines = ["| series | N | runs | final NMSE (mean ± std) | steps to 90 % | noise floor (NMSE) |" + extra +
-             " tip error mm | backbone error mm | silhouette IoU |", "|---|---|---|---|---|---|---|---|---|"
-             + "---|" * (condition_floor + scene_change)]
+    lines = ["| series | N | runs | final NMSE (mean ± std) | 95 % interval (targets) | steps to 90 % | "
+             "noise floor (NMSE) |" + extra + " tip error mm | backbone error mm | silhouette IoU |",
+             "|---|---|---|---|---|---|---|---|---|---|" + "---|" * (condition_floor + scene_change)]
     for s in series:
         for n in ns:
             r = result(exp, s, n)
@@ -67,7 +122,9 @@ def per_n_table(exp: dict, series: list[str], condition_floor: bool = False, sce
             to90 = "–" if r["steps_to_90pct"] is None else r["steps_to_90pct"]
             floor = f" {fmt(r.get('condition_floor_nmse_mean'), 3)} |" if condition_floor else ""
             floor += f" {fmt(r.get('scene_change_nmse_mean'), 3)} |" if scene_change else ""
-            lines.append(f"| {s} | {n} | {r['runs']} | {pm(r)} | {to90} | "
+            ci = r.get("final_nmse_ci95")
+            interval = "–" if ci is None else f"[{ci[0]:.2f}, {ci[1]:.2f}] ({r.get('targets')})"
+            lines.append(f"| {s} | {n} | {r['runs']} | {pm(r)} | {interval} | {to90} | "
                          f"{fmt(r['noise_floor_nmse_mean'], 3)} |{floor} {pm(r, 'final_tip_error_mm', 1)} | "
                          f"{fmt(r['final_backbone_error_mm_mean'], 1)} | {fmt(r['final_iou_mean'], 3)} |")
     return lines
@@ -92,8 +149,10 @@ def posture_table(runs: list[dict], series: list[str], postures: list[str] | Non
     bends in depth can hold a mean up. A posture whose runs all failed reads "failed", one not run "–".
     Columns in the order of `postures` (the experiment's), else as the runs first name them."""
     nominal = [r for r in runs if r.get("condition", "nominal") == "nominal"]
-    postures = postures or list(dict.fromkeys(r["posture"] for r in nominal))
-    lines = ["| series | N | " + " | ".join(postures) + " |", "|---|---|" + "---|" * len(postures)]
+    postures = [p for p in postures or dict.fromkeys(r["posture"] for r in nominal) if not is_random(p)]
+    randoms = sorted({r["posture"] for r in nominal if is_random(r["posture"])})
+    extra = [f"random ({len(randoms)}, mean)"] if randoms else []
+    lines = ["| series | N | " + " | ".join(postures + extra) + " |", "|---|---|" + "---|" * len(postures + extra)]
     for s in series:
         cells: dict[tuple[int, str], list[float | None]] = {}
         for r in nominal:
@@ -105,5 +164,9 @@ def posture_table(runs: list[dict], series: list[str], postures: list[str] | Non
             for posture in postures:
                 got = [v for v in cells.get((n, posture), []) if v is not None]
                 row.append(f"{np.mean(got):.2f}" if got else ("failed" if (n, posture) in cells else "–"))
+            if randoms:
+                means = [np.mean(v) for v in (
+                    [x for x in cells.get((n, p), []) if x is not None] for p in randoms) if v]
+                row.append(f"{np.mean(means):.2f}" if means else "–")
             lines.append(f"| {s} | {n} | " + " | ".join(row) + " |")
     return lines

@@ -7,7 +7,8 @@ from src.experiments.conditions import CONDITION_KEYS, NOMINAL
 from src.experiments.outputs import safe_name
 from src.experiments.targets import user_voltages
 
-EXP_KEYS = {"name", "title", "module_counts", "postures", "trials", "variants", "conditions", "mask_drop"}
+EXP_KEYS = {"name", "title", "module_counts", "postures", "trials", "variants", "conditions", "mask_drop",
+            "random_targets"}
 
 
 def _count(value: object) -> bool:
@@ -64,9 +65,25 @@ def _validate_exp(cfg: dict) -> None:
         what = "an empty list" if chosen in ([], "") else repr(chosen)
         raise ValueError(f"variants: {what}; name some of the variants of {where} ({sorted(exp['variants'])}) or "
                          "leave it null (all)")
+    _validate_random_targets(exp["random_targets"], where)
     drop = exp["mask_drop"]
     if drop is not None and (not isinstance(drop, dict) or drop.get("channel") not in MUSCLES):
         raise ValueError(f"{where}: mask_drop must be null or {{channel: left|center|right}}, got {drop!r}")
+
+
+def _validate_random_targets(spec: object, where: str) -> None:
+    if spec is None:
+        return
+    if not isinstance(spec, dict) or set(spec) != {"per_n", "seed", "coherence"}:
+        raise ValueError(f"{where}: random_targets must be null or {{per_n, seed, coherence}}, got {spec!r}")
+    per_n, seed, coherence = spec["per_n"], spec["seed"], spec["coherence"]
+    if isinstance(per_n, bool) or not isinstance(per_n, int) or per_n < 0:
+        raise ValueError(f"{where}: random_targets.per_n must be a count (0: none), got {per_n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"{where}: random_targets.seed must be a non-negative integer, got {seed!r}")
+    if (not isinstance(coherence, list) or len(coherence) != 2
+            or not all(isinstance(c, int | float) and 0 <= c <= 1 for c in coherence) or coherence[0] > coherence[1]):
+        raise ValueError(f"{where}: random_targets.coherence must be [low, high] within [0, 1], got {coherence!r}")
 
 
 def _validate_conditions(exp: dict) -> None:
