@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-$(shell cat requirements.txt | cksum | cut -d' ' -f
 export PATH := $(BIN):$(PATH)
 export MUJOCO_GL ?= egl
 
-.PHONY: venv repro smoke test test-fast lint docs bench calibrate firmware-test mlflow-ui
+.PHONY: venv repro smoke test test-fast lint docs bench bench-pipeline calibrate firmware-test mlflow-ui
 
 $(STAMP): requirements.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -36,6 +36,9 @@ docs: venv           ## rewrite the README's headline table from reports/, check
 
 bench: venv          ## benchmarks; each writes reports/bench/<topic>.json
 	python -m src.bench
+
+bench-pipeline: venv ## a bare rebuild in a scratch workspace, timed per stage: reports/bench/pipeline.json
+	python -m src.bench pipeline
 
 calibrate: venv      ## the sim's calibration figures against the paper's robot
 	python -m src.rig.sim calibrate

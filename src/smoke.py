@@ -2,45 +2,24 @@
 
     python -m src.smoke --dir .smoke      # what `make smoke` runs; the e2e test runs it too
 
-The workspace gets a copy of dvc.yaml, conf/ and src/, and a params.yaml that is the project's with
-params.smoke.yaml merged over it (`profile: smoke`), so the project's own data/ and models/ are never
-touched and DVC tracks the values that run.
+The workspace (src/workspace.py) gets a copy of dvc.yaml, conf/ and src/, and a params.yaml that is the project's
+with params.smoke.yaml merged over it (`profile: smoke`), so the project's own data/ and models/ are never
+touched and DVC tracks the values that run. Each stage's seconds go to <dir>/stage_seconds.json.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import subprocess
-import sys
+import json
 from pathlib import Path
 
-import yaml
-
-from src.config import ROOT, with_profile
+from src import workspace
 
 
-def prepare(workspace: str | Path) -> Path:
-    ws = Path(workspace).resolve()
-    ws.mkdir(parents=True, exist_ok=True)
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for name in ("src", "conf"):
-        shutil.rmtree(ws / name, ignore_errors=True)
-        shutil.copytree(ROOT / name, ws / name, ignore=ignore)
-    shutil.copy2(ROOT / "dvc.yaml", ws / "dvc.yaml")
-    params = with_profile(yaml.safe_load((ROOT / "params.yaml").read_text()),
-                          yaml.safe_load((ROOT / "params.smoke.yaml").read_text()), "smoke")
-    (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    if not (ws / ".dvc").exists():
-        subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=ws, check=True)
-    return ws
-
-
-def run(workspace: str | Path, targets: list[str] = ()) -> Path:
-    ws = prepare(workspace)
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    subprocess.run([sys.executable, "-m", "dvc", "repro", *targets], cwd=ws, env=env, check=True)
+def run(directory: str | Path, targets: list[str] | tuple[str, ...] = ()) -> Path:
+    ws = workspace.prepare(directory, "smoke")
+    seconds = workspace.repro(ws, targets)
+    (ws / "stage_seconds.json").write_text(json.dumps(seconds, indent=2) + "\n")
     return ws
 
 

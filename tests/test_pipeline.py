@@ -12,8 +12,8 @@ import pytest
 import yaml
 from pycocotools.coco import COCO
 
-from src import smoke
-from src.config import ROOT, deep_merge, load_params, with_profile
+from src import smoke, workspace
+from src.config import ROOT, deep_merge, load_params, load_perception_chain, with_profile
 from src.experiments.config import experiment_names
 
 
@@ -34,13 +34,15 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     lock = yaml.safe_load((ws / "dvc.lock").read_text())
     assert set(lock["stages"]) >= {"capture", "coco@modules", "module_segmenter", "actuator_segmenter",
                                    "evaluate_perception"}
+    seconds = json.loads((ws / "stage_seconds.json").read_text())  # what the rebuild benchmark reports
+    assert set(seconds) == set(lock["stages"]) and all(s >= 0 for s in seconds.values())
     # perception: both checkpoints load safely and carry their preprocessing; metrics have every key
     from src.perception.segmenter import load_segmenter
 
     _, module_cfg = load_segmenter(ws / "models/module_segmenter.pt")
     _, actuator_cfg = load_segmenter(ws / "models/actuator_segmenter.pt")
     assert module_cfg["classes"] == ["module"] and actuator_cfg["classes"] == ["left", "center", "right"]
-    assert actuator_cfg["patch"]["size"] == yaml.safe_load((ROOT / "params.yaml").read_text())["patches"]["size"]
+    assert actuator_cfg["patch"] == load_perception_chain()["patches"]
     metrics = json.loads((ws / "reports/segmenters/metrics.json").read_text())
     assert {"segm_AP", "segm_AP50", "bbox_AP50"} <= set(metrics["module"]) <= set(metrics["actuator"]) | {"images"}
     assert set(metrics["actuator_mask_iou"]) == {"left", "center", "right"}
@@ -76,6 +78,14 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert "not in cache" in dvc("status", cwd=copy)
     dvc("pull", "-q", cwd=copy)
     assert "Data and pipelines are up to date" in dvc("status", cwd=copy)
+
+
+def test_a_default_workspace_runs_the_project_params_as_they_are(tmp_path):
+    ws = workspace.prepare(tmp_path / "ws", "default")
+    assert yaml.safe_load((ws / "params.yaml").read_text()) == yaml.safe_load((ROOT / "params.yaml").read_text())
+    assert (ws / "src/stages/capture.py").is_file() and (ws / "conf/perception_chain.yaml").is_file()
+    smoke_ws = workspace.prepare(tmp_path / "smoke", "smoke")
+    assert load_params("capture", smoke_ws / "params.yaml")["profile"] == "smoke"
 
 
 def test_smoke_overrides_only_keys_that_exist():

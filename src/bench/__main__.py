@@ -1,4 +1,4 @@
-"""python -m src.bench [topic ...]: run the benchmarks (all by default)."""
+"""python -m src.bench [topic ...]: run the benchmarks (all but the bare rebuild, `pipeline`, by default)."""
 
 from __future__ import annotations
 
@@ -6,13 +6,15 @@ import argparse
 import importlib
 
 TOPICS = ["capture", "perception", "control_step"]
+LONG_TOPICS = ["pipeline"]  # hours on a CPU: named, never by default
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("topics", nargs="*", choices=TOPICS, default=TOPICS)
+    ap.add_argument("topics", nargs="*", choices=TOPICS + LONG_TOPICS, default=TOPICS)
     for topic in ap.parse_args().topics:
-        importlib.import_module(f"src.bench.{topic}").main()
+        module = importlib.import_module(f"src.bench.{topic}")
+        module.main([]) if topic in LONG_TOPICS else module.main()
 
 
 if __name__ == "__main__":
