@@ -99,6 +99,7 @@ def test_target_detections_render_the_experiments_targets_and_flag_a_miss(tiny_m
     from scripts.target_detections import found, table, target_detections
 
     rows = target_detections(["exp=structural", "exp.module_counts=[2]", "exp.postures=[forward,backward]",
+                              "exp.random_targets.per_n=0",
                               "frames_per_capture=1"], tiny_models)
     assert [(r["n_modules"], r["posture"]) for r in rows] == [(2, "forward"), (2, "backward")]
     for r in rows:

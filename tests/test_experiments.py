@@ -90,7 +90,8 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     text = build_summary(smoke_suite["experiments"], md, tmp_path / "figures")
     for row in ("5-module final error", "5-module twisted, 5 trials", "convergence", "augmentation ablation",
                 "perturbation: lighting", "perturbation: obstacle", "perturbation: affine", "payload 500 g",
-                "mask loss", "data capture", "training", "N = 1 final NMSE (the metric", "N ≥ 2: ours below paper",
+                "mask loss", "data capture", "training", "N = 1 final NMSE [95 % interval] (the metric",
+                "N ≥ 2: ours below paper",
                 "repeatability (N=2, twisted)", "lighting (N=2", "lighting, shape: final tip error",
                 "payload, shape: final tip error"):
         assert f"| {row}" in text

@@ -101,9 +101,10 @@ def tiny_models(tmp_path_factory) -> Path:
 
 
 def tiny_overrides(exp: str, models: Path, out: Path, *extra: str) -> list[str]:
-    """A tiny, fast experiment: oracle perception, one N, one posture, 2 steps, no MLflow."""
+    """A tiny, fast experiment: oracle perception, one N, one posture (no random targets), 2 steps, no MLflow."""
     return [f"exp={exp}", f"models_dir={models}", f"out_dir={out}", "perception=oracle", "steps=2", "tracking=false",
-            "exp.module_counts=[1]", "exp.postures=[rightward]", "exp.trials=1", *extra]
+            "exp.module_counts=[1]", "exp.postures=[rightward]", "exp.trials=1",
+            "exp.random_targets.per_n=0", *extra]
 
 
 def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
@@ -114,10 +115,9 @@ def smoke_params(path: Path, models: Path, **evaluate) -> Path:
     """A params file with the evaluate section proposed for params.yaml (smoke profile active)."""
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["evaluate"] = {"rig": "sim", "perception": None, "overrides": [], **evaluate}
-    params = with_profile(params, {"evaluate": {
-        "perception": "oracle",
-        "overrides": ["steps=2", "exp.module_counts=[2]", "exp.postures=[twisted,rightward]", f"models_dir={models}"],
-    }}, "smoke")
+    smoke = yaml.safe_load((ROOT / "params.smoke.yaml").read_text())["evaluate"]  # the smoke profile's sizes
+    params = with_profile(params, {"evaluate": {**smoke, "overrides": [*smoke["overrides"], f"models_dir={models}"]}},
+                          "smoke")
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
 

@@ -113,7 +113,7 @@ def per_target(runs: list[dict], key: str) -> dict[str, float]:
     groups: dict[str, list[float]] = {}
     for r in runs:
         if r["status"] == "finished" and r.get(key) is not None and math.isfinite(r[key]):
-            groups.setdefault(r["posture"], []).append(float(r[key]))
+            groups.setdefault(r.get("posture", r.get("run")), []).append(float(r[key]))
     return {posture: float(np.mean(v)) for posture, v in groups.items()}
 
 
@@ -163,7 +163,7 @@ def aggregate(runs: list[dict]) -> dict:
             "final_nmse_mean": _r(nmse_m), "final_nmse_std": _r(nmse_s),
             "final_nmse_ci95": bootstrap_ci(list(per_target(rs, "final_nmse").values())),
             "final_tip_error_mm_ci95": bootstrap_ci(list(per_target(rs, "final_tip_error_mm").values())),
-            "targets": len({r["posture"] for r in rs}),
+            "targets": len({r.get("posture", r.get("run")) for r in rs}),
             "final_tip_error_mm_mean": _r(tip_m, 2), "final_tip_error_mm_std": _r(tip_s, 2),
             "final_backbone_error_mm_mean": _r(mean_std([r["final_backbone_error_mm"] for r in rs])[0], 2),
             "final_iou_mean": _r(mean_std([r["final_iou_mean"] for r in rs])[0]),
