@@ -231,6 +231,8 @@ stages:
     params:
       - conf/perception_chain.yaml:
           - perception_chain.module_score_thresh
+          - perception_chain.module_fill_floor
+          - perception_chain.module_chain_floor
     metrics:
       - reports/segmenters/metrics.json:
           cache: false

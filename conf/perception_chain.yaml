@@ -9,5 +9,7 @@ perception_chain:
                              # proposals on strongly bent chains 0.5-0.65)
   module_fill_floor: 0.5     # with the robot's module count known (control), proposals down to this fill the count
                              # when fewer pass the threshold (a far, bent module scored 0.66); never displace one
+  module_chain_floor: 0.05   # and proposals down to this fill the rest where the chain must go on: touching a module
+                             # found, not a copy or part of one (a tip module turned away scores low); null: off
   side_module_score_floor: 0.2  # the side camera (ours_2view): the front view sets the count; the side view keeps
                                 # its best that many down to this score (far modules of depth-bent chains 0.23-0.74)

@@ -48,7 +48,8 @@ def target_detections(overrides: list[str], models_dir: str | Path) -> list[dict
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: module segmenter checkpoint not found (run `dvc repro module_segmenter`)")
     choices = learned_perception_choices(load_perception_chain())
-    detector = ModuleDetector(ckpt, default_device(), choices["module_score_thresh"], choices["module_fill_floor"])
+    detector = ModuleDetector(ckpt, default_device(), choices["module_score_thresh"], choices["module_fill_floor"],
+                              choices["module_chain_floor"])
     rows, rigs = [], {}
     rig_cfg = {**cfg["rig"], "frames_per_capture": cfg["frames_per_capture"]}
     try:

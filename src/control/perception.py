@@ -22,7 +22,8 @@ class FramePerception:
     """One `observe(frame)` for both kinds; `patch` is how module patches are cut (oracle; the learned
     chain takes it from the actuator checkpoint), `module_score_thresh` the learned chain's run-time
     module detection threshold (None: the one recorded at training) and `module_fill_floor` the score down to
-    which a known module count is filled (None: no filling). `side_frame` adds each module's
+    which a known module count is filled (None: no filling), `module_chain_floor` the score down to which the
+    count is then completed along the chain (src/perception/chain.py; None: not). `side_frame` adds each module's
     silhouette in the side view, cut in that canonical frame (`Observation.side_masks`): learned, from
     its own module segmenter `side_module_ckpt`; oracle, from the side view's label map. The front view
     sets the module count, so the side view keeps its best that many proposals scoring at least
@@ -33,7 +34,7 @@ class FramePerception:
                  patch: PatchConfig | None = None, module_score_thresh: float | None = None,
                  side_frame: FrameConfig | None = None, side_module_ckpt: str | Path | None = None,
                  frame: FrameConfig | None = None, side_score_floor: float | None = None,
-                 module_fill_floor: float | None = None) -> None:
+                 module_fill_floor: float | None = None, module_chain_floor: float | None = None) -> None:
         if kind not in PERCEPTION_KINDS:
             raise ValueError(f"perception: {kind!r} is not one of {PERCEPTION_KINDS}")
         self.kind = kind
@@ -44,7 +45,8 @@ class FramePerception:
                     raise FileNotFoundError(f"{path}: {name} checkpoint not found (run `dvc repro`, or set "
                                             f"models_dir=...)")
             self.learned = LearnedPerception(module_ckpt, actuator_ckpt, module_score_thresh=module_score_thresh,
-                                             module_fill_floor=module_fill_floor)
+                                             module_fill_floor=module_fill_floor,
+                                             module_chain_floor=module_chain_floor)
             self.patch = self.learned.patch
         else:
             if patch is None:

@@ -33,6 +33,7 @@ def learned_perception_choices(chain: dict) -> dict:
     keywords."""
     return {"module_score_thresh": float(chain["module_score_thresh"]),
             "module_fill_floor": float(chain["module_fill_floor"]),
+            "module_chain_floor": None if chain["module_chain_floor"] is None else float(chain["module_chain_floor"]),
             "side_score_floor": float(chain["side_module_score_floor"])}
 
 

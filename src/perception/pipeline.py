@@ -18,6 +18,7 @@ import torch
 
 from src.core import labels as L
 from src.perception.actuator_masks import order_masks
+from src.perception.chain import complete_chain
 from src.perception.extractor import (
     PatchConfig,
     background_color,
@@ -62,15 +63,18 @@ class ModuleDetector:
     `score_thresh` overrides the detection threshold recorded at training time (a run-time choice: on
     strongly bent chains a stray half-module proposal scores 0.5–0.65 while every real module scores
     ≥ 0.97). `fill_floor`: when the module count is known (`keep`) and fewer modules pass the threshold,
-    the best proposals down to this score fill the count; they never displace one that passed.
+    the best proposals down to this score fill the count; they never displace one that passed. `chain_floor`:
+    if the count is still short, proposals down to this score that complete the chain (src/perception/chain.py)
+    fill the rest.
     """
 
     def __init__(self, ckpt: str | Path, device: torch.device, score_thresh: float | None = None,
-                 fill_floor: float | None = None) -> None:
+                 fill_floor: float | None = None, chain_floor: float | None = None) -> None:
         self.device = device
         self.model, self.cfg = load_segmenter(ckpt, device)
         self.score = float(score_thresh if score_thresh is not None else self.cfg["score_thresh"])
         self.fill_floor = None if fill_floor is None else float(fill_floor)
+        self.chain_floor = None if chain_floor is None else float(chain_floor)
 
     def detect(self, image: np.ndarray, keep: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Module boxes (N, 4) and instance masks (N, H, W) bool, top to bottom.
@@ -83,10 +87,13 @@ class ModuleDetector:
         det = predict(self.model, [image], self.device)[0]
         # best first, so the proposals under the threshold come after every one that passed it, and only fill
         floor = self.score if keep is None or self.fill_floor is None else min(self.score, self.fill_floor)
-        confident = det["scores"] >= floor
-        boxes, scores, probs = det["boxes"][confident], det["scores"][confident], det["masks"][confident]
-        kept = suppress_contained(boxes, scores)[:keep]
-        boxes, probs = boxes[kept], probs[kept]
+        confident = np.flatnonzero(det["scores"] >= floor)
+        kept = confident[suppress_contained(det["boxes"][confident], det["scores"][confident])[:keep]]
+        if keep is not None and self.chain_floor is not None and len(kept) < keep:
+            weak = np.setdiff1d(np.flatnonzero(det["scores"] >= self.chain_floor), kept)
+            added = complete_chain(det["boxes"][kept], det["boxes"][weak], det["scores"][weak], keep)
+            kept = np.concatenate([kept, weak[added]]).astype(int)
+        boxes, probs = det["boxes"][kept], det["masks"][kept]
         order = sort_top_to_bottom(boxes)
         boxes, probs = boxes[order], probs[order]
         if len(probs) == 0:
@@ -99,14 +106,16 @@ class ModuleDetector:
 class LearnedPerception:
     """The two segmenters from their checkpoints; the actuator checkpoint carries the patch config.
 
-    `module_score_thresh`, `module_fill_floor`: the module detector's run-time threshold and the score down to
-    which a known module count is filled (see `ModuleDetector`).
+    `module_score_thresh`, `module_fill_floor`, `module_chain_floor`: the module detector's run-time threshold and
+    the scores down to which a known module count is filled, then completed along the chain (see `ModuleDetector`).
     """
 
     def __init__(self, module_ckpt: str | Path, actuator_ckpt: str | Path, device: str | None = None,
-                 module_score_thresh: float | None = None, module_fill_floor: float | None = None) -> None:
+                 module_score_thresh: float | None = None, module_fill_floor: float | None = None,
+                 module_chain_floor: float | None = None) -> None:
         self.device = torch.device(device) if device else default_device()
-        self.modules = ModuleDetector(module_ckpt, self.device, module_score_thresh, module_fill_floor)
+        self.modules = ModuleDetector(module_ckpt, self.device, module_score_thresh, module_fill_floor,
+                                      module_chain_floor)
         self.module_score = self.modules.score
         self.actuator_model, self.actuator_cfg = load_segmenter(actuator_ckpt, self.device)
         self.patch = PatchConfig.from_dict(self.actuator_cfg["patch"])

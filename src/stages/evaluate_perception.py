@@ -38,8 +38,9 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def evaluate_chain(perception: LearnedPerception, heldout: Path) -> dict:
-    """Module count, order and L/C/R mask IoU of the learned chain on held-out whole-body images."""
-    count_ok, order_ok, n_images = defaultdict(int), [], defaultdict(int)
+    """Module count, order and L/C/R mask IoU of the learned chain on held-out whole-body images; the count both
+    blind (from the image alone) and known (as in a control run: filled, then completed along the chain)."""
+    count_ok, known_ok, order_ok, n_images = defaultdict(int), defaultdict(int), [], defaultdict(int)
     ious = {m: [] for m in MUSCLES}
     missing = 0
     for rec in tqdm(read_manifest(heldout), desc="held-out chain", unit="img"):
@@ -47,6 +48,7 @@ def evaluate_chain(perception: LearnedPerception, heldout: Path) -> dict:
         labels = atomic.read_png(heldout / "labels" / rec["file"], rgb=False)
         n = rec["n_modules"]
         n_images[n] += 1
+        known_ok[n] += int(perception.observe(image, keep=n).n_modules == n)
         obs = perception.observe(image)
         modules, gt_boxes = gt_module_boxes(labels)
         if obs.n_modules != n:
@@ -64,6 +66,8 @@ def evaluate_chain(perception: LearnedPerception, heldout: Path) -> dict:
     return {
         "module_count_accuracy": round(sum(count_ok.values()) / max(total, 1), 4),
         "module_count_accuracy_by_n": {str(n): round(count_ok[n] / n_images[n], 4) for n in sorted(n_images)},
+        "module_count_accuracy_known_n": round(sum(known_ok.values()) / max(total, 1), 4),
+        "module_count_accuracy_known_n_by_n": {str(n): round(known_ok[n] / n_images[n], 4) for n in sorted(n_images)},
         "order_accuracy": round(float(np.mean(order_ok)) if order_ok else 0.0, 4),
         "actuator_mask_iou": {k: round(float(np.mean(v)) if v else 0.0, 4) for k, v in ious.items()},
         "missing_channels": missing,
@@ -89,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
         metrics[name] = {k: ap_[k] for k in keys}
     chain = load_perception_chain()
     perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt", str(device),
-                                   float(chain["module_score_thresh"]))
+                                   float(chain["module_score_thresh"]), float(chain["module_fill_floor"]),
+                                   chain["module_chain_floor"])
     metrics |= evaluate_chain(perception, Path(args.heldout))
     metrics["module_score_thresh"] = perception.module_score
     atomic.write_json(args.out, metrics)
