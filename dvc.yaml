@@ -212,7 +212,7 @@ stages:
           cache: false
 
   evaluate_perception:
-    # Measures both segmenters and the whole perception chain on held-out captures.
+    # Measures both segmenters and the whole perception chain on held-out captures and held-out hard chains.
     cmd: python -m src.stages.evaluate_perception --out reports/segmenters/metrics.json
     deps:
       - src/config.py
@@ -220,6 +220,7 @@ stages:
       - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
+      - src/experiments/plots.py
       - src/perception
       - src/rig
       - src/stages/evaluate_perception.py
@@ -228,6 +229,7 @@ stages:
       - data/coco/heldout_modules
       - data/coco/heldout_actuators
       - data/capture/heldout
+      - data/capture/hard
     params:
       - conf/perception_chain.yaml:
           - perception_chain.module_score_thresh
@@ -235,6 +237,9 @@ stages:
           - perception_chain.module_chain_floor
     metrics:
       - reports/segmenters/metrics.json:
+          cache: false
+    plots:
+      - reports/segmenters/hard_chains.png:   # the hard chains, detected modules outlined and numbered
           cache: false
 
   mask_dataset:

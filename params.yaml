@@ -12,6 +12,8 @@ capture:
   seed: 0
   heldout_per_n: 20        # fresh poses with their own seed, for evaluation only
   heldout_seed: 1
+  hard_per_n: 20           # held-out hard chains: the whole robot bent hard one way, mostly in depth (evaluation only)
+  hard_seed: 3
 
 capture_tilted:            # the grid again, each sample on a mount tilted in depth (ours); plans from `capture`
   pitch_deg: [-30, -20, -10, 10, 20, 30]   # chain bases over the pose plan: depth tilt p99 19°, max 26°

@@ -128,3 +128,17 @@ def test_unknown_rig_config_is_a_clear_error(tmp_path, bad_rig):
     with pytest.raises(MissingConfigException, match=f"Could not find 'rig/{bad_rig}'") as info:
         run_capture({**params, "rig": bad_rig}, tmp_path / "x")
     assert "\tsim\n" in str(info.value) and "\thardware\n" in str(info.value)  # the choices are listed
+
+
+def test_hard_chains_bend_the_whole_robot_hard_mostly_in_depth():
+    from src.data.capture import HARD_BENDS, hard_pose_plan
+
+    plan = hard_pose_plan(40, [3, 5], 5.0, seed=3)
+    assert len(plan) == 80 and len({s.id for s in plan}) == 80 and len({s.seed for s in plan}) == 80
+    assert [s.volts for s in plan] == [s.volts for s in hard_pose_plan(40, [3, 5], 5.0, seed=3)]
+    v = np.array([s.volts for s in plan if s.n_modules == 5])
+    assert v.min() >= 0 and v.max() <= 5
+    driven = v.mean(1) >= 0.7 * 0.8 * 5  # each pose's common bend: its driven muscles high on every module
+    assert driven.any(1).all()
+    depth = sum(tuple(np.flatnonzero(d)) in HARD_BENDS[:2] for d in driven)
+    assert depth >= 0.4 * len(driven)  # toward and away from the camera, where tip modules foreshorten

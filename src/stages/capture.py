@@ -1,4 +1,5 @@
-"""Stage `capture`: the single-module voltage grid, random poses for N = 1..5, and held-out poses.
+"""Stage `capture`: the single-module voltage grid, random poses for N = 1..5, held-out poses, and held-out hard
+chains (strongly bent, in depth as much as sideways).
 
     python -m src.stages.capture --out data/capture [--params params.yaml]
 """
@@ -12,7 +13,7 @@ import time
 from pathlib import Path
 
 from src.config import load_params, load_rig_config
-from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
+from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, hard_pose_plan, pose_plan
 
 log = logging.getLogger("capture")
 
@@ -42,6 +43,10 @@ def run_capture(params: dict, out: str | Path) -> dict:
                             coherence)
         summary["heldout"] = capture_set(heldout, out / "heldout", rig_for, rig_hash, annotate=True, desc="held-out")
         summary["heldout_s"] = round(time.perf_counter() - t0, 1)
+        t0 = time.perf_counter()
+        hard = hard_pose_plan(int(params["hard_per_n"]), params["module_counts"], v_max, int(params["hard_seed"]))
+        summary["hard"] = capture_set(hard, out / "hard", rig_for, rig_hash, annotate=True, desc="hard chains")
+        summary["hard_s"] = round(time.perf_counter() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
