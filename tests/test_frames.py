@@ -57,7 +57,7 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 CFG = FrameConfig(kind="canonical", window_frac=0.25, base_y=0.12, image_height=H)
-ORACLE = OraclePerception(PatchConfig(size=64))
+ORACLE = OraclePerception(PatchConfig(size=64, margin=0.15, feather=0.12))
 
 
 def test_base_line_follows_the_dark_plate_between_modules():

@@ -112,7 +112,7 @@ def test_oracle_perception_matches_ground_truth(clean_cfg):
         xs = [np.nonzero(obs.masks[i, c])[1].mean() for c in range(3)]
         assert xs[0] < xs[1] < xs[2]
     with pytest.raises(ValueError, match="ground-truth"):
-        OraclePerception(PatchConfig()).observe(frame.image, None)
+        OraclePerception(PatchConfig(96, 0.15, 0.12)).observe(frame.image, None)
 
 
 @pytest.fixture(scope="module")

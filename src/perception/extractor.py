@@ -18,9 +18,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class PatchConfig:
-    size: int = 96  # patch side, px
-    margin: float = 0.15  # window = longest box side × (1 + 2·margin)
-    feather: float = 0.12  # width of the blend ramp, fraction of the patch side
+    """How a module box becomes a patch; the values live in conf/perception_chain.yaml and in each checkpoint."""
+
+    size: int  # patch side, px
+    margin: float  # window = longest box side × (1 + 2·margin)
+    feather: float  # width of the blend ramp, fraction of the patch side
 
     @classmethod
     def from_dict(cls, d: dict) -> PatchConfig:
