@@ -117,7 +117,7 @@ def evaluate_chain(perception: LearnedPerception, heldout: Path,
         "actuator_mask_iou": {k: round(float(np.mean(v)) if v else 0.0, 4) for k, v in ious.items()},
         "module_mask_iou": round(float(np.mean(module_ious)) if module_ious else 0.0, 4),
         "missing_channels": missing,
-        "heldout_images": total,
+        "images": total,
     }
 
 
