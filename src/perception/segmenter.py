@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -143,3 +144,8 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
 
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def ran_on(started: float) -> dict:
+    """What a stage's report says of its run: the device it used and the seconds since `started` (perf_counter)."""
+    return {"device": str(default_device()), "seconds": round(time.perf_counter() - started, 1)}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +41,7 @@ from src.learning.maskset import load_maskset, save_maskset
 from src.perception.extractor import PatchConfig, crop_maps, extract_patches
 from src.perception.frames import FrameConfig, module_bases, principal_angle, warp_maps
 from src.perception.pipeline import ModuleDetector, gt_module_boxes
-from src.perception.segmenter import default_device
+from src.perception.segmenter import default_device, ran_on
 
 log = logging.getLogger("augment")
 
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--params", default="params.yaml")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    started = time.perf_counter()
     p = load_params(args.section, args.params)
     base = load_maskset(args.base)
     if len(base) == 0:
@@ -135,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     save_maskset(args.out, out)
     report["pairs"] = len(out)
     report["bytes_on_disk"] = Path(args.out).stat().st_size
-    atomic.write_json(args.report, report)
+    atomic.write_json(args.report, report | ran_on(started))
     log.info("%s", json.dumps(report.get("used")) + f" -> {len(out)} pairs, {report['bytes_on_disk'] / 1e6:.1f} MB")
 
 

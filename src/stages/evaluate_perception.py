@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -31,7 +32,7 @@ from src.data.capture import read_manifest
 from src.experiments import plots
 from src.perception.extractor import box_iou
 from src.perception.pipeline import LearnedPerception, Observation, gt_module_boxes, gt_module_masks, gt_patch_masks
-from src.perception.segmenter import default_device
+from src.perception.segmenter import default_device, ran_on
 from src.perception.train import evaluate_coco
 
 log = logging.getLogger("evaluate_perception")
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--figure", default="reports/segmenters/hard_chains.png")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    models, coco = Path(args.models), Path(args.coco)
+    started, models, coco = time.perf_counter(), Path(args.models), Path(args.coco)
     device = default_device()
     keys = ("segm_AP", "segm_AP50", "bbox_AP", "bbox_AP50", "images")
     metrics = {}
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     metrics["hard"] = evaluate_chain(perception, Path(args.hard), outline)
     metrics["module_score_thresh"] = perception.module_score
     hard_figure(Path(args.figure), hard_cells)
-    atomic.write_json(args.out, metrics)
+    atomic.write_json(args.out, metrics | ran_on(started))
     log.info("%s", json.dumps(metrics))
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ from src.perception.actuator_masks import channel_names
 from src.perception.extractor import PatchConfig
 from src.perception.frames import FrameConfig
 from src.perception.pipeline import LearnedPerception, OraclePerception
+from src.perception.segmenter import ran_on
 
 log = logging.getLogger("mask_dataset")
 
@@ -101,12 +103,13 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_flush_denormal(True)
+    started = time.perf_counter()
     p = load_params(args.section, args.params)
     chain = load_perception_chain()
     maskset, report = build([Path(g) for g in args.grid], Path(args.models), p["source"], chain["patches"],
                             p.get("frame"), float(chain["module_score_thresh"]))
     save_maskset(args.out, maskset)
-    atomic.write_json(args.report, report)
+    atomic.write_json(args.report, report | ran_on(started))
     log.info("%d pairs from %d grid images; %d unformed", report["pairs"], report["samples"], report["unformed"])
     print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.perception.frames import FrameConfig, silhouettes
 from src.perception.pipeline import ModuleDetector, gt_module_masks
-from src.perception.segmenter import default_device
+from src.perception.segmenter import default_device, ran_on
 
 log = logging.getLogger("side_channel")
 
@@ -86,12 +87,13 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_flush_denormal(True)
+    started = time.perf_counter()
     p = load_params("side_channel", args.params)
     side_dirs = [Path(d) for d in args.side]
     out, report = add_side_channel(load_maskset(args.base), side_dirs, p["source"], Path(args.models),
                                    float(load_perception_chain()["module_score_thresh"]))
     save_maskset(args.out, out)
-    atomic.write_json(args.report, report)
+    atomic.write_json(args.report, report | ran_on(started))
     print(json.dumps({k: v for k, v in report.items() if k != "unformed_ids"}))
 
 
