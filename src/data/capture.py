@@ -89,15 +89,16 @@ HARD_BEND_WEIGHTS = (0.3, 0.3, 0.1, 0.1, 0.1, 0.1)
 
 def hard_pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int) -> list[Sample]:
     """`per_n` strongly bent chains per module count, seeded per (seed, N): a bend common to all modules (one
-    of `HARD_BENDS`, its muscles at 70-100 % of V_max, the others at 0-20 %) mixed 80-100 % with one per module."""
+    of `HARD_BENDS`, its muscles at 80-100 % of V_max, the others at 0-5 %) mixed 90-100 % with one per module,
+    so the bends add up down the chain and the tip turns furthest."""
     plan = []
     for n in module_counts:
         rng = np.random.default_rng([seed, n, 1])
         for i in range(per_n):
             bend = HARD_BENDS[rng.choice(len(HARD_BENDS), p=HARD_BEND_WEIGHTS)]
-            shared = rng.uniform(0.0, 0.2 * v_max, size=(1, 3))
-            shared[0, list(bend)] = rng.uniform(0.7 * v_max, v_max, size=len(bend))
-            a = rng.uniform(0.8, 1.0)
+            shared = rng.uniform(0.0, 0.05 * v_max, size=(1, 3))
+            shared[0, list(bend)] = rng.uniform(0.8 * v_max, v_max, size=len(bend))
+            a = rng.uniform(0.9, 1.0)
             v = np.round(a * shared + (1 - a) * rng.uniform(0.0, v_max, size=(n, 3)), 3)
             plan.append(Sample(f"hard_n{n}_{i:03d}", n, tuple(map(tuple, v.tolist())),
                                seed * 1_000_003 + 100_000 * n + 50_000 + i))
