@@ -6,10 +6,10 @@
 A target whose modules are not all found fails every variant's run before the first step ("target image: 3
 modules detected, the robot has 4"). This renders each target exactly as the experiment does (its posture, its
 noise streams, the experiment's frame averaging), runs the module segmenter with the run-time choices of
-conf/perception_chain.yaml (threshold, fill and chain floors, at most N kept), and reports per target: modules kept against
-N, the best raw proposal scores, each module's visible area in the sim's label map (a module seen end-on shows a
-fraction of the area of one facing the camera, which is where the misses are) and the mask IoU of the kept
-detection matched to it, against the outline the segmenter was trained on (the convex hull of the module's
+conf/perception_chain.yaml (threshold, fill and chain floors, at most N kept), and reports per target: modules
+kept against N, the best raw proposal scores, each module's visible area in the sim's label map (a module seen
+end-on shows a fraction of the area of one facing the camera, which is where the misses are) and the mask IoU of
+the kept detection matched to it, against the outline the segmenter was trained on (the convex hull of the module's
 muscles). A count of N kept is not N found: a foreshortened tip module can be "found" as a second box over its
 neighbour, so a module counts as found only when a detection of its own covers it at IoU >= 0.5.
 """
