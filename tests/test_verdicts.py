@@ -37,6 +37,10 @@ def test_the_three_words_follow_the_interval_against_its_line():
     assert M.interval_verdict([0.40, 0.45], 0.30, below=False) == "met"  # a line to stay above
     assert M.interval_verdict([0.10, 0.20], 0.30, below=False) == "missed"
     assert M.interval_verdict(None, 0.25) is None
+    assert M.combined_verdict(["met", M.NOISE, "missed"]) == "missed"  # criteria that must all hold
+    assert M.combined_verdict(["met", None, M.NOISE]) == M.NOISE
+    assert M.combined_verdict(["met", None]) is None and M.combined_verdict([]) is None
+    assert M.combined_verdict(["met", "met"]) == "met"
 
 
 def test_a_paired_difference_uses_only_targets_both_finished_and_averages_trials():

@@ -138,6 +138,15 @@ def interval_verdict(ci: list[float] | None, line: float, below: bool = True) ->
     return "met" if high <= line else "missed" if low > line else NOISE
 
 
+def combined_verdict(words: list[str | None]) -> str | None:
+    """One verdict for criteria that must all hold: missed if any is, else within noise if any is, else None if
+    any is unmeasured (or there are none), else met."""
+    for word in ("missed", NOISE):
+        if word in words:
+            return word
+    return None if not words or None in words else "met"
+
+
 def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 

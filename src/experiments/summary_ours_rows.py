@@ -6,7 +6,7 @@ Each criterion is one constant below, read by both the test and the printed text
 
 from __future__ import annotations
 
-from src.experiments.metrics import NOISE, interval_verdict, paired_difference
+from src.experiments.metrics import combined_verdict, interval_verdict
 from src.experiments.summary_data import (
     IBVS,
     MASK_WITH,
@@ -31,7 +31,6 @@ from src.experiments.summary_tables import (
     interval_word,
     margin,
     margin_word,
-    nominal_runs,
     pm,
     verdict,
     with_interval,
@@ -90,22 +89,14 @@ def n1_row(st: dict | None) -> str:
             f"{interval_word(interval_verdict(_ci(st, OURS, 1), N1_NMSE_MAX))} |")
 
 
-def _below_paper(st: dict | None, n: int) -> dict | None:
-    """ours − (1 − BELOW_PAPER_MIN) · paper, paired on the targets both finished: below zero, ours is lower by
-    at least the fraction."""
-    runs = [] if st is None else st["runs"]
-    return paired_difference(nominal_runs({"runs": runs}, OURS, n), nominal_runs({"runs": runs}, PAPER, n),
-                             scale_b=1 - BELOW_PAPER_MIN)
-
-
 def below_paper_row(st: dict | None) -> str:
     paired = {n: v for n, v in paired_finals(st, OURS, PAPER).items() if n >= 2}
     below = {n: 1 - o / p for n, (o, p, _) in paired.items() if p > 0}
-    margins = {n: _below_paper(st, n) for n in sorted(below)}
+    # ours − (1 − BELOW_PAPER_MIN) · paper on the targets both finished: below zero, lower by at least the fraction
+    margins = {n: margin(st, OURS, PAPER, n, scale_b=1 - BELOW_PAPER_MIN) for n in sorted(below)}
     listed = ", ".join(f"N={n}: {100 * below[n]:.0f} % ({paired[n][0]:.2f} vs {paired[n][1]:.2f}; margin "
                        f"{difference_text(margins[n], 2)})" for n in sorted(below)) or "–"
-    words = [interval_verdict(m["ci95"], 0.0) for m in margins.values() if m is not None]
-    word = None if not words else "missed" if "missed" in words else NOISE if NOISE in words else "met"
+    word = combined_verdict([interval_verdict(m["ci95"], 0.0) for m in margins.values() if m is not None])
     return (f"| N ≥ 2: ours below paper (targets both finished; margin: ours − {1 - BELOW_PAPER_MIN:g} × paper, "
             f"paired) | {listed} | – | ≥ {100 * BELOW_PAPER_MIN:.0f} % lower at every N | {interval_word(word)} |")
 
@@ -152,21 +143,18 @@ def repeatability_row(rep: dict | None) -> str:
 
 
 def _mask_loss_nmse_row(ml: dict, st: dict | None, n: int, normal: float) -> str:
-    """Both margins paired on the same targets: with − 1.5 × normal (structural) below zero, and without − with
-    − the worsening above zero."""
+    """Both paired on the same targets: with − 1.5 × normal (structural) below zero, and without − with at
+    least the worsening."""
     with_, without = finals_by_n(ml, OURS_MASK_WITH)[n], finals_by_n(ml, OURS_MASK_WITHOUT)[n]
     kept = margin(ml, OURS_MASK_WITH, OURS, n, scale_b=MASK_WITH_FACTOR, exp_b=st)
     worse = margin(ml, OURS_MASK_WITHOUT, OURS_MASK_WITH, n)
-    if worse is not None:  # without − with − MASK_WORSE_NMSE, for the interval rule against zero
-        worse = {**worse, "mean": round(worse["mean"] - MASK_WORSE_NMSE, 4),
-                 "ci95": [round(c - MASK_WORSE_NMSE, 4) for c in worse["ci95"]]}
-    words = {margin_word(kept), margin_word(worse, above=True)}
-    word = next(w for w in ("**missed**", "within noise", "not measured", "**met**") if w in words)
-    return (f"| mask loss N={n}: with → without reconstruction (normal {fmt(normal)}; margins: with − "
-            f"{MASK_WITH_FACTOR:g} × normal {difference_text(kept, 2)}, without − with − {MASK_WORSE_NMSE:g} "
-            f"{difference_text(worse, 2)}) | {fmt(with_)} → {fmt(without)} | "
+    word = combined_verdict([None if kept is None else interval_verdict(kept["ci95"], 0.0),
+                             None if worse is None else interval_verdict(worse["ci95"], MASK_WORSE_NMSE, below=False)])
+    return (f"| mask loss N={n}: with → without reconstruction (normal {fmt(normal)}; paired: with − "
+            f"{MASK_WITH_FACTOR:g} × normal {difference_text(kept, 2)}, without − with {difference_text(worse, 2)}) | "
+            f"{fmt(with_)} → {fmt(without)} | "
             f"{fmt(finals_by_n(ml, MASK_WITH).get(n))} → {fmt(finals_by_n(ml, MASK_WITHOUT).get(n))} | with ≤ "
-            f"{MASK_WITH_FACTOR:g}× normal, without clearly worse (≥ +{MASK_WORSE_NMSE:g}) | {word} |")
+            f"{MASK_WITH_FACTOR:g}× normal, without clearly worse (≥ +{MASK_WORSE_NMSE:g}) | {interval_word(word)} |")
 
 
 def _mask_loss_shape_rows(ml: dict, st: dict | None, n: int) -> list[str]:

@@ -50,6 +50,7 @@ def difference_text(d: dict | None, nd: int = 3) -> str:
 
 
 def series_runs(exp: dict | None, series: str, n: int) -> list[dict]:
+    """The runs of one series at N = n (a series names its condition unless nominal: `ours`, `ours:payload`)."""
     return [] if exp is None else [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n]
 
 
@@ -64,18 +65,13 @@ def margin_word(m: dict | None, above: bool = False) -> str:
     return interval_word(None if m is None else interval_verdict(m["ci95"], 0.0, below=not above))
 
 
-def nominal_runs(exp: dict, series: str, n: int) -> list[dict]:
-    return [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n
-            and r.get("condition", "nominal") == "nominal"]
-
-
 def paired_table(exp: dict, pairs: list[tuple[str, str]]) -> list[str]:
     """Per N, the final normalized MSE of `a` minus that of `b` on the targets both finished (trials averaged),
     with its 95 % bootstrap interval: below zero, `a` ends closer to its targets."""
     ns = sorted({int(r["n_modules"]) for r in exp["runs"]})
     lines = ["| a − b | " + " | ".join(f"N = {n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
     for a, b in pairs:
-        cells = [difference_text(paired_difference(nominal_runs(exp, a, n), nominal_runs(exp, b, n))) for n in ns]
+        cells = [difference_text(margin(exp, a, b, n)) for n in ns]
         lines.append(f"| {a} − {b} | " + " | ".join(cells) + " |")
     return lines
 
