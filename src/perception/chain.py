@@ -29,6 +29,12 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(inter / (area_a + area_b - inter)), float(inter / area_a)
 
 
+def _repeats(box: np.ndarray, found: np.ndarray) -> bool:
+    """Whether `box` is the found module proposed again: a copy of it or a part of it."""
+    iou, inside = _overlap(box, found)
+    return iou > DUPLICATE_IOU or inside > INSIDE_FRAC
+
+
 def complete_chain(found: np.ndarray, candidates: np.ndarray, scores: np.ndarray, count: int,
                    reach_frac: float = 0.3) -> list[int]:
     """Indices of `candidates` (boxes, their `scores`) that complete the chain of `found` boxes towards `count`
@@ -43,8 +49,7 @@ def complete_chain(found: np.ndarray, candidates: np.ndarray, scores: np.ndarray
         best = None
         for i in np.argsort(-np.asarray(scores, float), kind="stable"):
             box = np.asarray(candidates[i], float)
-            if i in taken or any(_overlap(box, c)[0] > DUPLICATE_IOU or _overlap(box, c)[1] > INSIDE_FRAC
-                                 for c in chain):
+            if i in taken or any(_repeats(box, c) for c in chain):
                 continue
             if min(box_gap(box, c) for c in chain) <= reach:
                 best = int(i)

@@ -31,7 +31,7 @@ from src.data import atomic
 from src.data.capture import read_manifest
 from src.experiments import plots
 from src.perception.extractor import box_iou
-from src.perception.pipeline import LearnedPerception, Observation, gt_module_boxes, gt_module_masks, gt_patch_masks
+from src.perception.pipeline import LearnedPerception, gt_module_boxes, gt_module_masks, gt_patch_masks
 from src.perception.segmenter import default_device, ran_on
 from src.perception.train import evaluate_coco
 
@@ -46,17 +46,18 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
 HARD_FIGURE_COLUMNS = 5  # hard chains shown per module count
 
 
-def chain_outline(image: np.ndarray, labels: np.ndarray, known: Observation) -> tuple[np.ndarray, str]:
+def chain_outline(image: np.ndarray, labels: np.ndarray, boxes: np.ndarray,
+                  masks: np.ndarray) -> tuple[np.ndarray, str]:
     """`image` with each detected module (count known) outlined and numbered top to bottom, and each true module
     no detection covers boxed in red; and a note naming the misses."""
     out = image.copy()
-    for i, mask in enumerate(known.module_masks if known.n_modules else []):
+    for i, mask in enumerate(masks):
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, contours, -1, (0, 200, 255), 2)
-        x0, y0, x1, y1 = known.boxes[i].astype(int)
+        x0, y0, x1, y1 = boxes[i].astype(int)
         cv2.putText(out, str(i + 1), (x1 + 4, (y0 + y1) // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 200, 255), 2)
     modules, gt_boxes = gt_module_boxes(labels)
-    covered = box_iou(known.boxes, gt_boxes).max(0) > 0.5 if known.n_modules else np.zeros(len(modules), bool)
+    covered = box_iou(boxes, gt_boxes).max(0) > 0.5 if len(boxes) else np.zeros(len(modules), bool)
     for box in gt_boxes[~covered]:
         x0, y0, x1, y1 = box.astype(int)
         cv2.rectangle(out, (x0, y0), (x1, y1), (255, 0, 0), 3)
@@ -76,10 +77,10 @@ def hard_figure(path: Path, cells: dict[int, list[tuple[np.ndarray, str]]]) -> P
 
 
 def evaluate_chain(perception: LearnedPerception, heldout: Path,
-                   on_image: Callable[[dict, np.ndarray, np.ndarray, Observation], None] | None = None) -> dict:
+                   on_image: Callable[[dict, np.ndarray, np.ndarray, tuple], None] | None = None) -> dict:
     """Module count, order, module and L/C/R mask IoU of the learned chain on held-out whole-body images; the count
     both blind (from the image alone) and known (as in a control run: filled, then completed along the chain).
-    `on_image(record, image, labels, known)` sees each image with its known-count observation."""
+    `on_image(record, image, labels, (boxes, masks))` sees each image with its known-count module detections."""
     count_ok, known_ok, order_ok, n_images = defaultdict(int), defaultdict(int), [], defaultdict(int)
     ious = {m: [] for m in MUSCLES}
     module_ious: list[float] = []
@@ -89,8 +90,8 @@ def evaluate_chain(perception: LearnedPerception, heldout: Path,
         labels = atomic.read_png(heldout / "labels" / rec["file"], rgb=False)
         n = rec["n_modules"]
         n_images[n] += 1
-        known = perception.observe(image, keep=n)
-        known_ok[n] += int(known.n_modules == n)
+        known = perception.detect_modules(image, keep=n)  # the count needs the module segmenter only
+        known_ok[n] += int(len(known[0]) == n)
         if on_image is not None:
             on_image(rec, image, labels, known)
         obs = perception.observe(image)
@@ -147,9 +148,9 @@ def main(argv: list[str] | None = None) -> None:
     metrics |= evaluate_chain(perception, Path(args.heldout))
     hard_cells: dict[int, list[tuple[np.ndarray, str]]] = defaultdict(list)
 
-    def outline(rec: dict, image: np.ndarray, labels: np.ndarray, known: Observation) -> None:
+    def outline(rec: dict, image: np.ndarray, labels: np.ndarray, known: tuple) -> None:
         if len(hard_cells[rec["n_modules"]]) < HARD_FIGURE_COLUMNS:
-            hard_cells[rec["n_modules"]].append(chain_outline(image, labels, known))
+            hard_cells[rec["n_modules"]].append(chain_outline(image, labels, *known))
 
     metrics["hard"] = evaluate_chain(perception, Path(args.hard), outline)
     metrics["module_score_thresh"] = perception.module_score
