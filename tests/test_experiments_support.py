@@ -164,4 +164,3 @@ def smoke_suite(tiny_models, tmp_path_factory) -> dict:
         else:
             os.environ["MLFLOW_TRACKING_URI"] = old_uri
     return {"root": root, "experiments": root / "experiments", "db": db, "params": params}
-

@@ -82,7 +82,6 @@ class RigPool:
             rig.__exit__(None, None, None)  # vents and closes
 
 
-
 def with_side_view(cfg: dict) -> dict:
     """The config with the rig's side camera on (a two-view variant runs): every variant sees the same rig."""
     kind = cfg["rig"]["kind"]
@@ -92,4 +91,3 @@ def with_side_view(cfg: dict) -> dict:
         return deep_merge(cfg, {"rig": {"sim": {"camera": {"side_view": True}}}})
     raise ValueError(f"a two-view controller (ours_2view) needs a second camera; rig={kind} has none yet: run the "
                      "experiment without that variant")
-

@@ -39,7 +39,6 @@ class RunSpec:
         return {"run": self.run_id, "series": self.series, **dataclasses.asdict(self)}
 
 
-
 # Sensor-noise streams. Each kind ends in its own tag word (7, 8, 9) and a camera's side stream appends 1 to its
 # front one (`SimRig.reseed`), so no two streams coincide, whatever the trial or condition counts. (A tag also
 # keeps the last word non-zero: numpy's SeedSequence ignores trailing zeros.)
@@ -94,5 +93,3 @@ def random_targets(exp: dict, v_max: float) -> list[PlannedTarget]:
         return []
     plan = pose_plan(per_n, exp["module_counts"], v_max, int(spec["seed"]), tuple(spec["coherence"]))
     return [(s.n_modules, f"{RANDOM}_{i % per_n:02d}", np.array(s.volts, float), None) for i, s in enumerate(plan)]
-
-

@@ -18,7 +18,6 @@ class NonFiniteError(RuntimeError):
     """A controller asked for non-finite voltages: the run stops (the step before held the robot)."""
 
 
-
 def _num(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
@@ -100,5 +99,3 @@ class RunRecorder:
             "target_volts": _fmt(self.target.volts), "probe_captures": probe_captures,
             "compute_ms_mean": _num(float(np.mean(compute)) if compute else None, 1), "wall_s": round(wall_s, 2),
         }
-
-

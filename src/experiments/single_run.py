@@ -86,5 +86,3 @@ def execute_run(spec: RunSpec, target: Target, controller: VisualController, rig
     summary = recorder.summary(status, error, probes, time.perf_counter() - t0, condition_mse, scene_nmse)
     outputs.write_run_summary(spec.run_id, summary)
     return summary, recorder.rows
-
-

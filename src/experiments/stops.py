@@ -78,7 +78,6 @@ def recording_stops(progress: Progress, pool: RigPool, outputs: ExperimentOutput
         raise
 
 
-
 # --- the command line ----------------------------------------------------------------------------
 EXIT_FAILED_RUNS, EXIT_REFUSED, EXIT_SIGINT = 1, 2, 130  # SIGTERM: 143, from SystemExit(128 + 15)
 

@@ -29,7 +29,6 @@ def tracking_run(enabled: bool, *args, **kwargs) -> contextlib.AbstractContextMa
     return mlflow_run(*args, **kwargs) if enabled else contextlib.nullcontext(NoTracking())
 
 
-
 def track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: dict, rows: list[dict],
                outputs: ExperimentOutputs, cfg: dict) -> None:
     spec_tags = {k: summary[k] for k in ("variant", "condition", "n_modules", "posture", "trial", "series")}
@@ -54,7 +53,6 @@ def track_run(parent: Run | NoTracking, enabled: bool, exp_name: str, summary: d
                 run.log_artifact(run_dir / name)
 
 
-
 def track_experiment(parent: Run | NoTracking, metrics: dict, curves: dict, out: Path, figure: Path | None) -> None:
     finals = {}
     for series, by_n in metrics["results"].items():
@@ -69,5 +67,3 @@ def track_experiment(parent: Run | NoTracking, metrics: dict, curves: dict, out:
     for path in (out / "metrics.json", out / "steps.csv", figure):
         if path is not None and path.exists():
             parent.log_artifact(path)
-
-

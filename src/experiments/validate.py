@@ -125,4 +125,3 @@ def _validate_target(cfg: dict) -> None:
         raise ValueError("target: give target.image or target.voltages, not both")
     if target.get("labels") is not None and target["image"] is None:
         raise ValueError("target.labels: the label map of target.image, which is null; give both or neither")
-

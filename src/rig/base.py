@@ -23,7 +23,6 @@ from src.core.labels import MUSCLES
 log = logging.getLogger(__name__)
 
 
-
 class RigError(RuntimeError):
     """A rig refused a command or failed; the rig has been vented when this is raised."""
 

@@ -51,4 +51,3 @@ class WarpedFeedback(Rig):
 
     def reseed(self, seed: int | list[int]) -> None:
         self.inner.reseed(seed)
-

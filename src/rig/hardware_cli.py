@@ -149,4 +149,3 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, previous)
     print(json.dumps(result))
     return 0
-

@@ -70,4 +70,3 @@ class Calibration:
     def to_volts(self, channel: int, code: int) -> float:
         codes, table_volts = self._tables[channel]
         return float(np.interp(code, codes, table_volts))
-

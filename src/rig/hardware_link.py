@@ -21,7 +21,6 @@ class LinkError(RigError):
     """The device did not answer a request correctly (after retries), or refused it."""
 
 
-
 class SerialLink:
     """Request/acknowledge exchanges with the SRDAC firmware on one serial port."""
 
