@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import yaml
 
-from src.config import ROOT, load_params, with_profile
+from src.config import ROOT, load_params, load_rig_config, with_profile
 from src.core import labels as L
 from src.data.atomic import read_png
-from src.data.capture import MANIFEST, grid_plan, pose_plan, read_manifest
+from src.data.capture import MANIFEST, OneRobotAtATime, capture_set, grid_plan, pose_plan, read_manifest
 from src.stages.capture import run_capture
 
 
@@ -142,3 +142,17 @@ def test_hard_chains_bend_the_whole_robot_hard_mostly_in_depth():
     assert driven.any(1).all()
     depth = sum(tuple(np.flatnonzero(d)) in HARD_BENDS[:2] for d in driven)
     assert depth >= 0.4 * len(driven)  # toward and away from the camera, where tip modules foreshorten
+
+
+def test_capture_in_worker_processes_writes_what_one_process_writes(tmp_path):
+    rig_cfg = load_rig_config("sim", [])
+    plan = pose_plan(2, [1, 2], 5.0, 4)
+    for workers in (1, 2):
+        with OneRobotAtATime(rig_cfg, prompt=None) as rig_for:
+            counts = capture_set(plan, tmp_path / str(workers), rig_for, "h", annotate=True, workers=workers)
+        assert counts == {"planned": 4, "captured": 4, "reused": 0}
+    one, two = tmp_path / "1", tmp_path / "2"
+    files = sorted(p.relative_to(one) for p in one.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file()) and len(files) == 13
+    for rel in files:  # the manifest too: its lines in plan order
+        assert (one / rel).read_bytes() == (two / rel).read_bytes(), rel

@@ -8,6 +8,7 @@ import pytest
 from src.data.capture import ViewOf, capture_set, grid_plan
 from src.rig.sim import SimRig
 from src.rig.sim_model import build_mjcf
+from src.stages import mask_dataset, side_channel
 from src.stages.capture_tilted import assign_pitches, pitch_dir
 from src.stages.mask_dataset import build
 from src.stages.side_channel import add_side_channel
@@ -42,7 +43,7 @@ def test_a_level_base_leaves_the_model_untouched_and_a_pitch_swings_the_end_in_d
     assert abs(ends[20.0][0] - ends[0.0][0]) < 5
 
 
-def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_cfg):
+def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_cfg, monkeypatch):
     plan = grid_plan(5.0, 5.0, 0)[:3]  # three grid voltages
     with SimRig(clean_cfg, 1) as level:
         capture_set(plan, tmp_path / "grid", lambda n: level, "level")
@@ -71,6 +72,14 @@ def test_level_and_tilted_captures_of_one_voltage_share_a_base(tmp_path, clean_c
     assert two_view.masks.shape[1] == 4 and two_view.ids == maskset.ids and report["unformed"] == 0
     side = two_view.masks[:, 3]
     assert side.any(axis=(1, 2)).all() and (side[3] != side[1]).any()  # the side view sees the pitch in its plane
+    # perceived in two worker processes, both sets come out the same
+    monkeypatch.setenv("PIPELINE_WORKERS", "2")
+    monkeypatch.setattr(mask_dataset, "MIN_IMAGES_PER_WORKER", 1)
+    monkeypatch.setattr(side_channel, "MIN_IMAGES_PER_WORKER", 1)
+    again, _ = build([tmp_path / "grid", tmp_path / "tilted"], tmp_path, "oracle", patches, frame)
+    assert again.ids == maskset.ids and np.array_equal(again.masks, maskset.masks)
+    both, _ = add_side_channel(again, [tmp_path / "side_grid", tmp_path / "side_tilted"], "oracle", tmp_path)
+    assert np.array_equal(both.masks, two_view.masks) and both.meta == two_view.meta
 
 
 def test_the_side_view_is_refused_before_capturing_on_a_rig_without_one(tmp_path):

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from src.core.workers import ordered_map, worker_count
 from src.data import atomic
 from src.data.labelme import labelme_document, shapes_from_labels
 from src.rig import make_rig
@@ -143,11 +144,14 @@ def capture_set(
     rig_hash: str,
     annotate: bool = False,
     desc: str = "capture",
+    workers: int | None = None,
 ) -> dict:
     """Capture every planned sample not already done; returns counts {planned, captured, reused}.
 
     `rig_for(n)` gives an open rig of n modules (the caller owns it and vents it). `annotate`
-    writes LabelMe JSON beside each image from the sim's ground truth.
+    writes LabelMe JSON beside each image from the sim's ground truth. A simulated `OneRobotAtATime` renders
+    in `workers` processes (default: `worker_count()`, one per core), each with robots of its own: a sample
+    is a pure function of its voltages and seed, and the manifest is still written in plan order.
     """
     directory = Path(directory)
     (directory / "labels").mkdir(parents=True, exist_ok=True)
@@ -161,23 +165,45 @@ def capture_set(
         log.info("%s: resuming, %d of %d samples already captured", directory, len(done), len(plan))
     # Rewrite the manifest with only the valid records before appending to it.
     atomic.write_text(directory / MANIFEST, "".join(json.dumps(done[s.id]) + "\n" for s in plan if s.id in done))
-    with open(directory / MANIFEST, "a") as manifest:
-        for sample in tqdm(todo, desc=desc, unit="img", disable=not todo):
-            rig = rig_for(sample.n_modules)
-            rig.reseed(sample.seed)
-            frame = rig.step(np.asarray(sample.volts))
-            atomic.write_png(directory / sample.file, frame.image)
-            if frame.labels is not None:
-                atomic.write_png(directory / "labels" / sample.file, frame.labels)
-                if annotate:
-                    h, w = frame.labels.shape
-                    doc = labelme_document(sample.file, h, w, shapes_from_labels(frame.labels))
-                    atomic.write_json(directory / f"{sample.id}.json", doc)
-            manifest.write(json.dumps(planned[sample.id]) + "\n")
-            manifest.flush()
-            os.fsync(manifest.fileno())
+    simulated = isinstance(rig_for, OneRobotAtATime) and rig_for.cfg["kind"] == "sim"
+    if not simulated:
+        workers = 1  # one robot on the frame, one serial port
+    elif workers is None:
+        workers = worker_count(len(todo) // MIN_SAMPLES_PER_WORKER)
+    try:
+        with open(directory / MANIFEST, "a") as manifest:
+            captured = ordered_map(_capture_one, todo, workers, _set_up_worker, (rig_for, directory, annotate))
+            for sample_id in tqdm(captured, desc=desc, unit="img", total=len(todo), disable=not todo):
+                manifest.write(json.dumps(planned[sample_id]) + "\n")
+                manifest.flush()
+                os.fsync(manifest.fileno())
+    finally:
+        _WORKER.clear()  # the caller's rig stays the caller's
     _remove_unplanned(directory, set(planned))
     return {"planned": len(plan), "captured": len(todo), "reused": len(done)}
+
+
+MIN_SAMPLES_PER_WORKER = 20  # below this a worker process costs more to start than it saves
+_WORKER: dict = {}  # what `_capture_one` captures with, in this process
+
+
+def _set_up_worker(rig_for: Callable[[int], Rig], directory: Path, annotate: bool) -> None:
+    _WORKER.update(rig_for=rig_for, directory=directory, annotate=annotate)
+
+
+def _capture_one(sample: Sample) -> str:
+    """Capture one sample and write its files (not its manifest line); returns its id."""
+    directory, rig = _WORKER["directory"], _WORKER["rig_for"](sample.n_modules)
+    rig.reseed(sample.seed)
+    frame = rig.step(np.asarray(sample.volts))
+    atomic.write_png(directory / sample.file, frame.image)
+    if frame.labels is not None:
+        atomic.write_png(directory / "labels" / sample.file, frame.labels)
+        if _WORKER["annotate"]:
+            h, w = frame.labels.shape
+            doc = labelme_document(sample.file, h, w, shapes_from_labels(frame.labels))
+            atomic.write_json(directory / f"{sample.id}.json", doc)
+    return sample.id
 
 
 def _remove_unplanned(directory: Path, ids: set[str]) -> None:
@@ -204,20 +230,26 @@ def capture_sources(dirs: list[Path]) -> list[tuple[Path, str]]:
 
 class OneRobotAtATime:
     """`rig_for(n)` for `capture_set`: one open rig at a time, closed (vented) before a rig of another module
-    count is opened. On the hardware rig it first asks, with `prompt` (`{n}`: the module count), for that
-    robot to be mounted: there is one frame and one serial port. Use it as a context manager."""
+    count is opened. On the hardware rig it first asks, with `prompt` (`{n}`: the module count; None: no
+    question), for that robot to be mounted: there is one frame and one serial port. `view` names an extra
+    camera whose image the captures store (`ViewOf`). Use it as a context manager; a copy sent to a worker
+    process opens robots of its own."""
 
-    def __init__(self, rig_cfg: dict, prompt: str = "Mount a {n}-module robot on the frame, then press Enter ") -> None:
-        self.cfg, self.prompt = rig_cfg, prompt
+    def __init__(self, rig_cfg: dict, prompt: str | None = "Mount a {n}-module robot on the frame, then press Enter ",
+                 view: str | None = None) -> None:
+        self.cfg, self.prompt, self.view = rig_cfg, prompt, view
         self._rig: Rig | None = None
 
     def __call__(self, n: int) -> Rig:
         if self._rig is None or self._rig.n_modules != n:
             self.close()
-            if self.cfg["kind"] == "hardware":
+            if self.cfg["kind"] == "hardware" and self.prompt is not None:
                 input(self.prompt.format(n=n))
             self._rig = make_rig(self.cfg, n).__enter__()  # SIGTERM raises, so close() still vents
-        return self._rig
+        return self._rig if self.view is None else ViewOf(self._rig, self.view)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_rig": None}  # an open rig stays in the process that opened it
 
     def close(self) -> None:
         if self._rig is not None:

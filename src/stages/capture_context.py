@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from src.config import deep_merge, load_params, load_rig_config
-from src.data.capture import OneRobotAtATime, Sample, ViewOf, capture_set, config_hash, grid_plan
+from src.data.capture import OneRobotAtATime, Sample, capture_set, config_hash, grid_plan
 from src.stages.capture_tilted import assign_pitches, pitch_dir
 
 log = logging.getLogger("capture_context")
@@ -77,8 +77,7 @@ def run_capture_context(capture: dict, context: dict, out: str | Path) -> dict:
         for view, key, view_cfg in views:
             prompt = (f"Mount {pitch:+g}°: hang a chain of {{n}} modules (the plan drives one, the others stay at "
                       "0 V), then press Enter ")
-            with OneRobotAtATime(view_cfg, prompt) as rigs:
-                rig_for = rigs if view == "grid" else lambda n, rigs=rigs, view=view: ViewOf(rigs(n), view)
+            with OneRobotAtATime(view_cfg, prompt, view=None if view == "grid" else view) as rig_for:
                 summary[key][name] = capture_set(subset, out / view / name, rig_for, config_hash(view_cfg),
                                                  desc=f"{view} {pitch:+g}°")
     summary["grid_s"] = round(time.perf_counter() - t0, 1)

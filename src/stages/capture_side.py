@@ -12,15 +12,13 @@ bending, nearly invisible to the front camera, is in the side camera's image pla
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import time
 from pathlib import Path
 
 from src.config import load_params, load_rig_config
-from src.data.capture import ViewOf, capture_set, config_hash, grid_plan, pose_plan
-from src.rig import make_rig
+from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
 
 log = logging.getLogger("capture_side")
 
@@ -37,16 +35,7 @@ def run_capture_side(capture: dict, side: dict, out: str | Path) -> dict:
     if unknown:
         raise ValueError(f"capture_side.sets: unknown sets {sorted(unknown)} (expected some of {sorted(plans)})")
     summary: dict = {"rig": capture["rig"], "rig_config_hash": rig_hash, "view": side["view"]}
-    with contextlib.ExitStack() as stack:
-        rigs: dict[int, ViewOf] = {}
-
-        def rig_for(n: int) -> ViewOf:
-            if n not in rigs:
-                for other in list(rigs):  # one robot on the frame at a time
-                    rigs.pop(other).rig.close()
-                rigs[n] = ViewOf(stack.enter_context(make_rig(rig_cfg, n)), side["view"])
-            return rigs[n]
-
+    with OneRobotAtATime(rig_cfg, view=side["view"]) as rig_for:
         for name in side["sets"]:
             t0 = time.perf_counter()
             summary[name] = capture_set(plans[name](), out / name, rig_for, rig_hash, annotate=name != "grid",

@@ -29,8 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from src.config import deep_merge, load_params, load_rig_config
-from src.data.capture import ViewOf, capture_set, config_hash, grid_plan, pose_plan
-from src.rig import make_rig
+from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
 
 log = logging.getLogger("capture_tilted")
 
@@ -94,11 +93,9 @@ def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
         if tilted.get("side_view"):  # the same samples through the side camera (ours_2view)
             views.append(("side", "side_sets", deep_merge(cfg, {"camera": {"side_view": True}})))
         for view, key, view_cfg in views:
-            with make_rig(view_cfg, 1) as rig:
-                source = rig if view == "grid" else ViewOf(rig, view)
-                summary[key][pitch_dir(pitch)] = capture_set(plan, out / view / pitch_dir(pitch),
-                                                             lambda n, source=source: source, config_hash(view_cfg),
-                                                             desc=f"{view} {pitch:+g}°")
+            with OneRobotAtATime(view_cfg, prompt=None, view=None if view == "grid" else view) as rig_for:
+                summary[key][pitch_dir(pitch)] = capture_set(plan, out / view / pitch_dir(pitch), rig_for,
+                                                             config_hash(view_cfg), desc=f"{view} {pitch:+g}°")
     summary["grid_s"] = round(time.perf_counter() - t0, 1)
     if rig_cfg["kind"] == "sim":
         poses = pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max, int(capture["seed"]),

@@ -27,6 +27,7 @@ import torch
 from tqdm import tqdm
 
 from src.config import load_params, load_perception_chain
+from src.core.workers import ordered_map, threads_per_worker, worker_count
 from src.data import atomic
 from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, save_maskset
@@ -43,44 +44,37 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
           module_score_thresh: float | None = None) -> tuple[MaskSet, dict]:
     """Pairs from every grid image; samples of one grid voltage (same id, e.g. level and tilted) share a base,
     so a train/val split never puts them on both sides. `module_score_thresh`: the learned module detector's
-    run-time threshold (params `perception`), so chain images are counted as the controller will count them."""
+    run-time threshold (params `perception`), so chain images are counted as the controller will count them.
+    The images are perceived in worker processes on a CPU (`src/core/workers.py`), in order."""
     sources = capture_sources(grids)
     records = [(d, prefix, rec) for d, prefix in sources for rec in read_manifest(d)]
     if not records:
         raise FileNotFoundError(f"{grids[0]}: no grid captures (manifest.jsonl missing or empty)")
-    if source == "learned":
-        perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt",
-                                       module_score_thresh=module_score_thresh)
-        patch = perception.patch
-    elif source == "oracle":
-        patch = PatchConfig.from_dict(patches)
-        perception = OraclePerception(patch)
-    else:
+    if source not in ("learned", "oracle"):
         raise ValueError(f"mask_dataset.source must be 'learned' or 'oracle', got {source!r}")
     frame_cfg = FrameConfig.from_dict(frame)
     if frame_cfg.kind != "box":  # the fixed scale is a fraction of this camera's image height
         height = atomic.read_png(records[0][0] / records[0][2]["file"]).shape[0]
         frame_cfg = FrameConfig.from_dict({**frame_cfg.as_dict(), "image_height": int(height)})
+    perception, patch = _chain(source, models, patches, module_score_thresh)
+    workers = 1 if torch.cuda.is_available() else worker_count(len(records) // MIN_IMAGES_PER_WORKER)
+    items = [(grid / rec["file"], int(rec["n_modules"]), pair_module(rec)) for grid, _, rec in records]
+    chain = (source, models, patches, module_score_thresh, frame_cfg, workers, perception if workers == 1 else None)
+    seen = tqdm(ordered_map(_observe_pair, items, workers, _set_up_chain, chain), desc="mask dataset", unit="img",
+                total=len(items))
     masks, volts, base, ids, unformed = [], [], [], [], []
     base_of: dict[str, int] = {}
-    for grid, prefix, rec in tqdm(records, desc="mask dataset", unit="img"):
+    for (_, prefix, rec), (mask, why) in zip(records, seen, strict=True):
         sample_id = prefix + rec["id"]
         i = base_of.setdefault(rec["id"], len(base_of))
-        image = atomic.read_png(grid / rec["file"])
-        if source == "oracle":
-            obs = perception.observe(image, atomic.read_png(grid / "labels" / rec["file"], rgb=False), frame_cfg)
-        else:
-            obs = perception.observe(image, frame_cfg)
-        n, m = int(rec["n_modules"]), pair_module(rec)
-        if obs.n_modules != n or not obs.found[m].all():
-            why = f"{obs.n_modules} modules detected" + (f" of {n}" if n != 1 else "") if obs.n_modules != n else \
-                f"missing {channel_names(obs.found[m])}"
+        if mask is None:
             unformed.append({"id": sample_id, "why": why})
             continue
-        masks.append(obs.masks[m])
-        volts.append(rec["volts"][m])
+        masks.append(mask)
+        volts.append(rec["volts"][pair_module(rec)])
         base.append(i)
         ids.append(sample_id)
+    _WORKER.clear()
     meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
     if frame_cfg.kind != "box":  # no key: the paper's box frame
         meta["frame"] = frame_cfg.as_dict()
@@ -89,6 +83,45 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
     report = {"samples": len(records), "pairs": len(maskset), "unformed": len(unformed), "unformed_ids": unformed,
               "source": source, "patch": patch.as_dict(), "frame": frame_cfg.as_dict()}
     return maskset, report
+
+
+MIN_IMAGES_PER_WORKER = 50  # below this a worker process costs more to start (two models to load) than it saves
+_WORKER: dict = {}  # the perception chain `_observe_pair` uses, in this process
+
+
+def _chain(source: str, models: Path, patches: dict, module_score_thresh: float | None
+           ) -> tuple[LearnedPerception | OraclePerception, PatchConfig]:
+    if source == "learned":
+        perception = LearnedPerception(models / "module_segmenter.pt", models / "actuator_segmenter.pt",
+                                       module_score_thresh=module_score_thresh)
+        return perception, perception.patch
+    patch = PatchConfig.from_dict(patches)
+    return OraclePerception(patch), patch
+
+
+def _set_up_chain(source: str, models: Path, patches: dict, module_score_thresh: float | None, frame: FrameConfig,
+                  workers: int, perception: LearnedPerception | OraclePerception | None) -> None:
+    """`perception`: the chain already loaded in this process (one worker); None: load it here."""
+    if perception is None:
+        torch.set_num_threads(threads_per_worker(workers))
+        torch.set_flush_denormal(True)
+        perception = _chain(source, models, patches, module_score_thresh)[0]
+    _WORKER.update(source=source, perception=perception, frame=frame)
+
+
+def _observe_pair(item: tuple[Path, int, int]) -> tuple[np.ndarray | None, str]:
+    """(the pair module's L/C/R masks, "") of one grid image, or (None, why not)."""
+    path, n, m = item
+    image, perception, frame = atomic.read_png(path), _WORKER["perception"], _WORKER["frame"]
+    if _WORKER["source"] == "oracle":
+        obs = perception.observe(image, atomic.read_png(path.parent / "labels" / path.name, rgb=False), frame)
+    else:
+        obs = perception.observe(image, frame)
+    if obs.n_modules != n:
+        return None, f"{obs.n_modules} modules detected" + (f" of {n}" if n != 1 else "")
+    if not obs.found[m].all():
+        return None, f"missing {channel_names(obs.found[m])}"
+    return obs.masks[m], ""
 
 
 def main(argv: list[str] | None = None) -> None:

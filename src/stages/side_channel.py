@@ -24,6 +24,7 @@ import torch
 from tqdm import tqdm
 
 from src.config import load_params, load_perception_chain
+from src.core.workers import ordered_map, threads_per_worker, worker_count
 from src.data import atomic
 from src.data.capture import capture_sources, pair_module, read_manifest
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
@@ -45,27 +46,27 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
     if missing:
         raise FileNotFoundError(f"{', '.join(map(str, side_dirs))}: no side capture for {len(missing)} samples, "
                                 f"e.g. {missing[:3]} (run the capture_side / capture_tilted stages)")
-    if source == "learned":
-        detector = ModuleDetector(models / "module_segmenter_side.pt", default_device(), module_score_thresh)
-    elif source != "oracle":
+    if source not in ("learned", "oracle"):
         raise ValueError(f"side_channel.source must be 'learned' or 'oracle', got {source!r}")
+    device = default_device()
+    workers = 1 if device.type == "cuda" else worker_count(len(base) // MIN_IMAGES_PER_WORKER)
+    detector = ModuleDetector(models / "module_segmenter_side.pt", device, module_score_thresh) if (
+        source == "learned" and workers == 1) else None
+    items = [(*records[sid], base.meta["frame"], base.size) for sid in base.ids]
+    seen = ordered_map(_side_silhouette, items, workers, _set_up_detector,
+                       (source, models, module_score_thresh, workers, detector))
     frame: FrameConfig | None = None
     keep, channel, unformed = [], [], []
-    for i, sid in enumerate(tqdm(base.ids, desc="side channel", unit="img")):
-        side_dir, rec = records[sid]
-        image = atomic.read_png(side_dir / rec["file"])
-        n, m = int(rec["n_modules"]), pair_module(rec)
-        if source == "learned":  # the front view sets the count at run time, so only the best n are kept there too
-            own = detector.detect(image, keep=n)[1]
-        else:
-            own = gt_module_masks(atomic.read_png(side_dir / "labels" / rec["file"], rgb=False))
-        if len(own) != n:
-            unformed.append({"id": sid, "why": f"{len(own)} modules in the side view" + (f" of {n}" if n != 1 else "")})
+    for i, (sid, (count, silhouette, side_frame)) in enumerate(zip(base.ids, tqdm(seen, desc="side channel", unit="img",
+                                                                                   total=len(items)), strict=True)):
+        n = int(records[sid][1]["n_modules"])
+        if silhouette is None:
+            unformed.append({"id": sid, "why": f"{count} modules in the side view" + (f" of {n}" if n != 1 else "")})
             continue
-        if frame is None:
-            frame = FrameConfig.from_dict({**base.meta["frame"], "image_height": int(own.shape[1])})
+        frame = frame or side_frame
         keep.append(i)
-        channel.append(silhouettes(own, frame, base.size, image)[m])
+        channel.append(silhouette)
+    _WORKER.clear()
     keep = np.array(keep, int)
     masks = np.concatenate([base.masks[keep], np.array(channel, bool).reshape(len(keep), 1, base.size, base.size)], 1)
     meta = {**base.meta, "views": ["front", "side"], "side_frame": frame.as_dict() if frame else None,
@@ -73,6 +74,35 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
     out = MaskSet(masks, base.volts[keep], base.base[keep], [base.ids[i] for i in keep], meta)
     return out, {"samples": len(base), "pairs": len(out), "unformed": len(unformed), "unformed_ids": unformed,
                  "source": source}
+
+
+MIN_IMAGES_PER_WORKER = 50  # below this a worker process costs more to start than it saves
+_WORKER: dict = {}  # what `_side_silhouette` detects with, in this process
+
+
+def _set_up_detector(source: str, models: Path, module_score_thresh: float | None, workers: int,
+                     detector: ModuleDetector | None) -> None:
+    """`detector`: the one already loaded in this process (one worker); None: load it here if learned."""
+    if source == "learned" and detector is None:
+        torch.set_num_threads(threads_per_worker(workers))
+        torch.set_flush_denormal(True)
+        detector = ModuleDetector(models / "module_segmenter_side.pt", torch.device("cpu"), module_score_thresh)
+    _WORKER.update(source=source, detector=detector)
+
+
+def _side_silhouette(item: tuple[Path, dict, dict, int]) -> tuple[int, np.ndarray | None, FrameConfig | None]:
+    """(modules in the side view, the pair module's silhouette or None, the side frame) of one side image."""
+    side_dir, rec, front_frame, size = item
+    image = atomic.read_png(side_dir / rec["file"])
+    n, m = int(rec["n_modules"]), pair_module(rec)
+    if _WORKER["source"] == "learned":  # the front view sets the count at run time, so only the best n are kept
+        own = _WORKER["detector"].detect(image, keep=n)[1]
+    else:
+        own = gt_module_masks(atomic.read_png(side_dir / "labels" / rec["file"], rgb=False))
+    if len(own) != n:
+        return len(own), None, None
+    frame = FrameConfig.from_dict({**front_frame, "image_height": int(own.shape[1])})
+    return n, silhouettes(own, frame, size, image)[m], frame
 
 
 def main(argv: list[str] | None = None) -> None:
