@@ -6,6 +6,7 @@ stages:
     deps:
       - src/config.py
       - src/core/labels.py
+      - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
@@ -25,6 +26,7 @@ stages:
     deps:
       - src/config.py
       - src/core/labels.py
+      - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
@@ -45,6 +47,7 @@ stages:
     deps:
       - src/config.py
       - src/core/labels.py
+      - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
@@ -65,6 +68,7 @@ stages:
     deps:
       - src/config.py
       - src/core/labels.py
+      - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
       - src/data/labelme.py
