@@ -50,6 +50,7 @@ stages:
       - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
+      - src/data/coverage.py
       - src/data/labelme.py
       - src/rig
       - src/stages/capture_tilted.py
@@ -71,6 +72,7 @@ stages:
       - src/core/workers.py
       - src/data/atomic.py
       - src/data/capture.py
+      - src/data/coverage.py
       - src/data/labelme.py
       - src/rig
       - src/stages/capture_context.py
@@ -244,6 +246,37 @@ stages:
           cache: false
     plots:
       - reports/segmenters/hard_chains.png:   # the hard chains, detected modules outlined and numbered
+          cache: false
+
+  pose_coverage:
+    # Measures how far the segmenters' training chains turn in depth and sideways, against the experiments' targets.
+    cmd: python -m src.stages.pose_coverage --out reports/segmenters/coverage.json --figure reports/segmenters/coverage.png
+    deps:
+      - src/config.py
+      - src/core/labels.py
+      - src/core/workers.py
+      - src/data/atomic.py
+      - src/data/capture.py
+      - src/data/coverage.py
+      - src/data/labelme.py
+      - src/experiments/config.py
+      - src/experiments/metrics.py
+      - src/experiments/plots.py
+      - src/experiments/targets.py
+      - src/perception/extractor.py
+      - src/rig
+      - src/stages/pose_coverage.py
+      - conf/config.yaml
+      - conf/rig
+      - conf/exp
+    params:
+      - capture
+      - evaluate.experiments
+    metrics:
+      - reports/segmenters/coverage.json:
+          cache: false
+    plots:
+      - reports/segmenters/coverage.png:   # tip turn histograms per N: training poses, held-out sets, targets
           cache: false
 
   mask_dataset:

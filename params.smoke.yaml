@@ -4,6 +4,7 @@
 capture:
   grid_step_v: 2.5       # 3^3 = 27
   poses_per_n: 2
+  bent_per_n: 1
   heldout_per_n: 1
   hard_per_n: 1
 module_segmenter: &smoke_segmenter

@@ -6,7 +6,9 @@ capture:
   rig: sim                 # a config under conf/rig/ (hardware: the real robot)
   rig_overrides: []        # Hydra overrides of that config, e.g. ["scene.noise_std=0"]
   grid_step_v: 0.5         # {0, 0.5, ..., 5}^3 = 1331 single-module samples
-  poses_per_n: 50
+  poses_per_n: 50          # random poses per N the module segmenters train on, and
+  bent_per_n: 30           # chains bent one way at 50-100 % of V_max, so far-turned tips are trained on too
+  bent_seed: 4
   module_counts: [1, 2, 3, 4, 5]
   pose_coherence: [0.0, 1.0]   # share of one pattern common to all modules: 0 independent, 1 all bend alike
   seed: 0

@@ -17,7 +17,15 @@ import yaml
 from src.config import ROOT, load_params, load_rig_config, with_profile
 from src.core import labels as L
 from src.data.atomic import read_png
-from src.data.capture import MANIFEST, OneRobotAtATime, capture_set, grid_plan, pose_plan, read_manifest
+from src.data.capture import (
+    MANIFEST,
+    OneRobotAtATime,
+    capture_set,
+    grid_plan,
+    pose_plan,
+    read_manifest,
+    training_pose_plan,
+)
 from src.stages.capture import run_capture
 
 
@@ -28,6 +36,9 @@ def test_default_plans_have_the_paper_sizes():
     assert {v for s in grid for v in s.volts[0]} == {i * 0.5 for i in range(11)}
     poses = pose_plan(p["poses_per_n"], p["module_counts"], 5.0, p["seed"])
     assert len(poses) == 250
+    training = training_pose_plan(p, 5.0)
+    assert len(training) == 400 and training[:250] == poses  # and 30 bent chains per N
+    assert len({s.id for s in training}) == 400 and len({s.seed for s in training + grid}) == 400 + len(grid)
     assert all(len(s.volts) == s.n_modules for s in poses)
     assert all(0 <= v <= 5 for s in poses for t in s.volts for v in t)
     assert len({s.seed for s in grid + poses}) == len(grid) + len(poses)
@@ -71,7 +82,7 @@ def test_capture_resumes_after_kill_and_matches_an_uninterrupted_run(tmp_path):
     assert resumed["grid"]["reused"] >= partial - 1 and resumed["grid"]["captured"] >= 1
     run_capture(params, reference)
 
-    for subset, n in (("grid", 27), ("poses", 10)):
+    for subset, n in (("grid", 27), ("poses", 15)):  # poses: 2 random and 1 bent per N
         records = read_manifest(killed / subset)
         assert [r["id"] for r in records] == [r["id"] for r in read_manifest(reference / subset)]
         assert len(records) == n and len({r["id"] for r in records}) == n
@@ -102,8 +113,9 @@ def test_rerun_skips_done_samples_ignores_torn_lines_and_drops_stale_ones(tmp_pa
 
     fewer = {**params, "poses_per_n": 1}
     summary = run_capture(fewer, out)
-    assert summary["poses"] == {"planned": 5, "captured": 0, "reused": 5}
-    assert sorted(p.stem for p in (out / "poses").glob("*.png")) == [f"pose_n{n}_000" for n in range(1, 6)]
+    assert summary["poses"] == {"planned": 10, "captured": 0, "reused": 10}
+    assert sorted(p.stem for p in (out / "poses").glob("*.png")) == sorted(
+        [f"pose_n{n}_000" for n in range(1, 6)] + [f"bent_n{n}_000" for n in range(1, 6)])
 
 
 def test_labelme_annotations_of_pose_images(tmp_path):

@@ -7,8 +7,8 @@ import pytest
 
 from src.experiments import metrics as M
 from src.experiments.config import compose_config
-from src.experiments.plan import random_targets
 from src.experiments.summary_tables import paired_table, posture_table
+from src.experiments.targets import random_targets
 from src.experiments.validate import validate
 
 

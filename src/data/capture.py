@@ -88,22 +88,34 @@ HARD_BENDS = ((1,), (0, 2), (0,), (2,), (0, 1), (1, 2))
 HARD_BEND_WEIGHTS = (0.3, 0.3, 0.1, 0.1, 0.1, 0.1)
 
 
-def hard_pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int) -> list[Sample]:
+def hard_pose_plan(per_n: int, module_counts: Iterable[int], v_max: float, seed: int,
+                   drive: tuple[float, float] = (0.8, 1.0), share: tuple[float, float] = (0.9, 1.0),
+                   name: str = "hard") -> list[Sample]:
     """`per_n` strongly bent chains per module count, seeded per (seed, N): a bend common to all modules (one
-    of `HARD_BENDS`, its muscles at 80-100 % of V_max, the others at 0-5 %) mixed 90-100 % with one per module,
-    so the bends add up down the chain and the tip turns furthest."""
+    of `HARD_BENDS`, its muscles at `drive` (80-100 %) of V_max, the others at 0-5 %) mixed `share` (90-100 %)
+    with one per module, so the bends add up down the chain and the tip turns furthest. Ids `<name>_n<N>_<i>`."""
     plan = []
     for n in module_counts:
         rng = np.random.default_rng([seed, n, 1])
         for i in range(per_n):
             bend = HARD_BENDS[rng.choice(len(HARD_BENDS), p=HARD_BEND_WEIGHTS)]
             shared = rng.uniform(0.0, 0.05 * v_max, size=(1, 3))
-            shared[0, list(bend)] = rng.uniform(0.8 * v_max, v_max, size=len(bend))
-            a = rng.uniform(0.9, 1.0)
+            shared[0, list(bend)] = rng.uniform(drive[0] * v_max, drive[1] * v_max, size=len(bend))
+            a = rng.uniform(*share)
             v = np.round(a * shared + (1 - a) * rng.uniform(0.0, v_max, size=(n, 3)), 3)
-            plan.append(Sample(f"hard_n{n}_{i:03d}", n, tuple(map(tuple, v.tolist())),
+            plan.append(Sample(f"{name}_n{n}_{i:03d}", n, tuple(map(tuple, v.tolist())),
                                seed * 1_000_003 + 100_000 * n + 50_000 + i))
     return plan
+
+
+def training_pose_plan(capture: dict, v_max: float) -> list[Sample]:
+    """The whole-body poses the module segmenters train on (params.yaml `capture`): `poses_per_n` random poses and
+    `bent_per_n` chains bent one way, from 50 % to all of V_max, so tips turned far in depth are among them."""
+    random = pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max, int(capture["seed"]),
+                       tuple(capture["pose_coherence"]))
+    bent = hard_pose_plan(int(capture["bent_per_n"]), capture["module_counts"], v_max, int(capture["bent_seed"]),
+                          drive=(0.5, 1.0), share=(0.7, 1.0), name="bent")
+    return random + bent
 
 
 def config_hash(rig_cfg: dict) -> str:

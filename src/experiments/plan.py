@@ -9,11 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from src.control import TargetError, VisualController
-from src.data.capture import pose_plan
 from src.experiments.conditions import NOMINAL
-from src.experiments.metrics import RANDOM
 from src.experiments.outputs import safe_name
-from src.experiments.targets import CUSTOM, image_frame, posture_volts, user_voltages
+from src.experiments.targets import CUSTOM, image_frame, posture_targets, user_voltages
 from src.rig import Frame
 
 log = logging.getLogger("experiment")
@@ -62,7 +60,7 @@ PlannedTarget = tuple[int, str, np.ndarray | None, Frame | None]  # (N, posture,
 
 def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[PlannedTarget]:
     """(N, posture, hidden volts or None, target frame or None) for every target of the experiment."""
-    exp, target, v_max = cfg["exp"], cfg["target"], float(cfg["rig"]["v_max"])
+    target, v_max = cfg["target"], float(cfg["rig"]["v_max"])
     if target["voltages"] is not None:
         volts = user_voltages(target["voltages"], v_max)
         return [(len(volts), CUSTOM, volts, None)]
@@ -79,17 +77,4 @@ def plan_targets(cfg: dict, controllers: dict[str, VisualController]) -> list[Pl
             raise TargetError(f"target.image {target['image']}: {n} modules detected (expected 1..5)")
         log.info("target.image %s: %d modules", target["image"], n)
         return [(n, CUSTOM, None, frame)]
-    named = [(n, p, posture_volts(cfg["postures"], p, n, v_max), None)
-             for n in exp["module_counts"] for p in exp["postures"]]
-    return named + random_targets(exp, v_max)  # after the named ones: their places, and so their streams, stay
-
-
-def random_targets(exp: dict, v_max: float) -> list[PlannedTarget]:
-    """`random_targets.per_n` seeded random poses per module count, drawn as the capture draws its poses (a share
-    common to all modules mixed with one per module) from a seed no capture uses, so never trained on."""
-    spec = exp.get("random_targets") or {}
-    per_n = int(spec.get("per_n") or 0)
-    if per_n == 0:
-        return []
-    plan = pose_plan(per_n, exp["module_counts"], v_max, int(spec["seed"]), tuple(spec["coherence"]))
-    return [(s.n_modules, f"{RANDOM}_{i % per_n:02d}", np.array(s.volts, float), None) for i, s in enumerate(plan)]
+    return [(n, posture, volts, None) for n, posture, volts in posture_targets(cfg)]

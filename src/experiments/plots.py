@@ -89,3 +89,32 @@ def overlay_grid(path: str | Path, cells: list[list[np.ndarray | None]], row_lab
                 ax.set_ylabel(row_labels[i], fontsize=8)
     fig.suptitle(title, fontsize=10)
     return _save(fig, path)
+
+
+def plot_tip_turns(path: str | Path, tips: dict[str, dict[int, np.ndarray]], reference: str) -> Path:
+    """Histograms of the tip module's turn per module count (columns): in depth (top row) and in the image plane
+    (bottom row); `tips[set][n]` is (chains, 2) degrees. The `reference` set filled, the others outlined."""
+    ns = sorted({n for per_n in tips.values() for n in per_n})
+    fig, axes = plt.subplots(2, len(ns), figsize=(2.4 * len(ns), 4.6), squeeze=False, sharex=True)
+    bins = np.arange(-90, 91, 7.5)
+    for col, n in enumerate(ns):
+        for row, what in enumerate(("depth", "in-plane")):
+            ax = axes[row, col]
+            for name, per_n in tips.items():
+                values = per_n.get(n)
+                if values is None or not len(values):
+                    continue
+                kw = {"color": "0.7", "label": name} if name == reference else {"histtype": "step", "lw": 1.4,
+                                                                                 "label": name}
+                ax.hist(values[:, row], bins=bins, density=True, **kw)
+            ax.set_yticks([])
+            if row == 0:
+                ax.set_title(f"N = {n}")
+            if col == 0:
+                ax.set_ylabel(f"tip {what} turn")
+            if row == 1:
+                ax.set_xlabel("degrees")
+    fig.legend(*axes[0, -1].get_legend_handles_labels(), loc="lower center", ncol=len(tips), fontsize=7,
+               bbox_to_anchor=(0.5, -0.04))
+    fig.suptitle("How far the tip module turns: depth > 0 away from the front camera", fontsize=9)
+    return _save(fig, path)

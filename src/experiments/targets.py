@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from src.data.atomic import read_png
-from src.experiments.metrics import image_mse
+from src.data.capture import pose_plan
+from src.experiments.metrics import RANDOM, image_mse
 from src.rig.base import Frame, Rig
 
 CUSTOM = "custom"
@@ -38,6 +39,25 @@ def posture_volts(postures: dict, name: str, n_modules: int, v_max: float) -> np
     if not np.isfinite(pattern).all() or pattern.min() < 0 or pattern.max() > v_max:
         raise ValueError(f"postures.{name}: voltages must lie in [0, {v_max}], got {postures[name]!r}")
     return np.array([pattern[m % len(pattern)] for m in range(n_modules)])
+
+
+def posture_targets(cfg: dict) -> list[tuple[int, str, np.ndarray]]:
+    """(N, posture, hidden volts) of the experiment's named postures at every module count, then its random
+    targets: after the named ones, so their places in the plan, and so their noise streams, stay."""
+    exp, v_max = cfg["exp"], float(cfg["rig"]["v_max"])
+    named = [(n, p, posture_volts(cfg["postures"], p, n, v_max)) for n in exp["module_counts"] for p in exp["postures"]]
+    return named + random_targets(exp, v_max)
+
+
+def random_targets(exp: dict, v_max: float) -> list[tuple[int, str, np.ndarray]]:
+    """`random_targets.per_n` seeded random poses per module count, drawn as the capture draws its poses (a share
+    common to all modules mixed with one per module) from a seed no capture uses, so never trained on."""
+    spec = exp.get("random_targets") or {}
+    per_n = int(spec.get("per_n") or 0)
+    if per_n == 0:
+        return []
+    plan = pose_plan(per_n, exp["module_counts"], v_max, int(spec["seed"]), tuple(spec["coherence"]))
+    return [(s.n_modules, f"{RANDOM}_{i % per_n:02d}", np.array(s.volts, float)) for i, s in enumerate(plan)]
 
 
 def user_voltages(volts: list, v_max: float) -> np.ndarray:

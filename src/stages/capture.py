@@ -13,7 +13,15 @@ import time
 from pathlib import Path
 
 from src.config import load_params, load_rig_config
-from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, hard_pose_plan, pose_plan
+from src.data.capture import (
+    OneRobotAtATime,
+    capture_set,
+    config_hash,
+    grid_plan,
+    hard_pose_plan,
+    pose_plan,
+    training_pose_plan,
+)
 
 log = logging.getLogger("capture")
 
@@ -34,7 +42,7 @@ def run_capture(params: dict, out: str | Path) -> dict:
         summary["grid_s"] = round(time.perf_counter() - t0, 1)
         t0 = time.perf_counter()
         coherence = tuple(params["pose_coherence"])
-        poses = pose_plan(int(params["poses_per_n"]), params["module_counts"], v_max, int(params["seed"]), coherence)
+        poses = training_pose_plan(params, v_max)
         summary["poses"] = capture_set(poses, out / "poses", rig_for, rig_hash, annotate=True, desc="poses")
         summary["poses_s"] = round(time.perf_counter() - t0, 1)
         # Held-out poses with their own seed: evaluation only, never trained on.

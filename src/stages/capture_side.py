@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from src.config import load_params, load_rig_config
-from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
+from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, training_pose_plan
 
 log = logging.getLogger("capture_side")
 
@@ -27,10 +27,8 @@ def run_capture_side(capture: dict, side: dict, out: str | Path) -> dict:
     out = Path(out)
     rig_cfg = load_rig_config(capture["rig"], [*capture.get("rig_overrides", []), *side["rig_overrides"]])
     v_max, rig_hash = float(rig_cfg["v_max"]), config_hash(rig_cfg)
-    coherence = tuple(capture["pose_coherence"])
     plans = {"grid": lambda: grid_plan(float(capture["grid_step_v"]), v_max, int(capture["seed"])),
-             "poses": lambda: pose_plan(int(capture["poses_per_n"]), capture["module_counts"], v_max,
-                                        int(capture["seed"]), coherence)}
+             "poses": lambda: training_pose_plan(capture, v_max)}
     unknown = set(side["sets"]) - set(plans)
     if unknown:
         raise ValueError(f"capture_side.sets: unknown sets {sorted(unknown)} (expected some of {sorted(plans)})")

@@ -30,6 +30,7 @@ import numpy as np
 
 from src.config import deep_merge, load_params, load_rig_config
 from src.data.capture import OneRobotAtATime, capture_set, config_hash, grid_plan, pose_plan
+from src.data.coverage import module_turns
 
 log = logging.getLogger("capture_tilted")
 
@@ -47,27 +48,10 @@ def assign_pitches(n_samples: int, pitches: list[float], seed: int) -> np.ndarra
 
 
 def chain_depth_tilts(rig_cfg: dict, plan: list) -> np.ndarray:
-    """|depth tilt| (deg) of every chain module's base (modules 2..N) over `plan`, from the sim's bodies."""
-    from src.rig.sim import SimRig  # sim ground truth only
-
-    tilts: list[float] = []
-    rigs: dict[int, SimRig] = {}
-    try:
-        for sample in plan:
-            if sample.n_modules < 2:
-                continue
-            if sample.n_modules not in rigs:
-                rigs[sample.n_modules] = SimRig(rig_cfg, sample.n_modules)
-            rig = rigs[sample.n_modules]
-            rig.step(np.asarray(sample.volts))
-            for m in range(sample.n_modules - 1):  # the bottom plate of module m is the base of module m + 1
-                axis = rig.plate_normal(m)
-                axis = axis if axis[2] >= 0 else -axis
-                tilts.append(abs(float(np.degrees(np.arctan2(axis[1], axis[2])))))
-    finally:
-        for rig in rigs.values():
-            rig.close()
-    return np.array(tilts)
+    """|depth tilt| (deg) of every chain module's base (modules 2..N) over `plan`, from the sim's bodies: the
+    bottom plate of module m is the base of module m + 1."""
+    turns = module_turns(rig_cfg, [(s.n_modules, s.volts) for s in plan if s.n_modules >= 2])
+    return np.array([abs(float(t[m, 0])) for t in turns for m in range(len(t) - 1)])
 
 
 def run_capture_tilted(capture: dict, tilted: dict, out: str | Path) -> dict:
