@@ -56,7 +56,8 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
-CFG = FrameConfig(kind="canonical", window_frac=0.25, base_y=0.12, image_height=H)
+SIZES = {"band_frac": 0.05, "keep_dilate_frac": 0.03}
+CFG = FrameConfig(kind="canonical", window_frac=0.25, base_y=0.12, image_height=H, **SIZES)
 ORACLE = OraclePerception(PatchConfig(size=64, margin=0.15, feather=0.12))
 
 
@@ -162,6 +163,9 @@ def test_unknown_frame_keys_and_kinds_are_named():
         FrameConfig.from_dict({"kind": "canonical", "window": 0.2})
     with pytest.raises(ValueError, match="polar"):
         FrameConfig.from_dict({"kind": "polar"})
+    with pytest.raises(ValueError, match="needs band_frac, keep_dilate_frac .params.yaml mask_dataset_ours.frame"):
+        FrameConfig.from_dict({"kind": "canonical", "window_frac": 0.2, "base_y": 0.1})
+    assert FrameConfig.from_dict(None).kind == "box"  # the paper's frame has nothing to set
 
 
 def test_module_detector_keeps_the_best_n_and_makes_masks_disjoint(tmp_path, monkeypatch):
@@ -260,7 +264,7 @@ def test_the_side_view_fills_the_front_count_with_a_module_it_scores_low(tmp_pat
     monkeypatch.setattr(pipeline, "predict", predict)
     frame = Frame(image=np.zeros((40, 20, 3), np.uint8), volts=np.zeros((2, 3)),
                   views={"side": np.ones((40, 20, 3), np.uint8)})
-    side_frame = FrameConfig(kind="canonical", image_height=40)
+    side_frame = FrameConfig(kind="canonical", window_frac=0.18, base_y=0.12, image_height=40, **SIZES)
 
     def perception(floor):
         return FramePerception("learned", module_ckpt=tmp_path / "module_segmenter.pt",

@@ -28,6 +28,7 @@ import numpy as np
 from src.perception.extractor import background_color
 
 FRAME_KINDS = ("box", "canonical")
+CANONICAL_SIZES = ("window_frac", "base_y", "band_frac", "keep_dilate_frac")
 # The mount is level in the rig; a mount edge tilted less than this in the image is taken as level, so a camera
 # that did not move cuts exactly the training frames (the fit's own error on level mounts is far below it).
 MOUNT_MIN_ROLL_DEG = 2.0
@@ -36,17 +37,23 @@ MOUNT_MAX_ROLL_DEG = 45.0  # beyond this the blob is not the mount's edge (a cab
 
 @dataclass(frozen=True)
 class FrameConfig:
+    """How a module's patch is cut: `box` (the paper's, nothing to set) or `canonical`, whose sizes come from
+    params.yaml `mask_dataset_ours.frame` and travel in every checkpoint trained on them."""
+
     kind: str = "box"
-    window_frac: float = 0.18  # canonical window side, fraction of the image height (the fixed scale)
-    base_y: float = 0.12  # where the base point sits, fraction of the patch side from the top
-    band_frac: float = 0.05  # thickness of the mask band the base line is fitted to, fraction of the window
-    keep_dilate_frac: float = 0.03  # the own-instance mask is grown by this (fraction of the patch side)
+    window_frac: float | None = None  # canonical window side, fraction of the image height (the fixed scale)
+    base_y: float | None = None  # where the base point sits, fraction of the patch side from the top
+    band_frac: float | None = None  # thickness of the mask band the base line is fitted to, fraction of the window
+    keep_dilate_frac: float | None = None  # the own-instance mask is grown by this (fraction of the patch side)
     plate_dark_frac: float = 0.3  # plate pixels: darker than this fraction of the background's brightness
     image_height: int | None = None  # height of the images the frame was defined on (set by the mask dataset)
 
     def __post_init__(self) -> None:
         if self.kind not in FRAME_KINDS:
             raise ValueError(f"frame.kind must be one of {FRAME_KINDS}, got {self.kind!r}")
+        unset = [k for k in CANONICAL_SIZES if getattr(self, k) is None]
+        if self.kind == "canonical" and unset:
+            raise ValueError(f"frame: a canonical frame needs {', '.join(unset)} (params.yaml mask_dataset_ours.frame)")
 
     @classmethod
     def from_dict(cls, d: dict | None) -> FrameConfig:
