@@ -26,7 +26,10 @@ from src.experiments.config import compose_config
 from src.experiments.targets import posture_targets
 
 log = logging.getLogger("pose_coverage")
-TRAINING = "training poses"
+TRAINING = "training"
+# the sets, as the figure names them
+LABELS = {TRAINING: "training poses", "heldout": "held-out poses", "hard": "hard chains",
+          "targets": "experiment targets"}
 
 
 def target_plans(experiments: list[str]) -> list[tuple[int, np.ndarray]]:
@@ -46,11 +49,11 @@ def plans(capture: dict, experiments: list[str], v_max: float) -> dict[str, list
 
     return {
         TRAINING: volts(training_pose_plan(capture, v_max)),
-        "held-out poses": volts(pose_plan(int(capture["heldout_per_n"]), capture["module_counts"], v_max,
+        "heldout": volts(pose_plan(int(capture["heldout_per_n"]), capture["module_counts"], v_max,
                                           int(capture["heldout_seed"]), coherence)),
-        "hard chains": volts(hard_pose_plan(int(capture["hard_per_n"]), capture["module_counts"], v_max,
+        "hard": volts(hard_pose_plan(int(capture["hard_per_n"]), capture["module_counts"], v_max,
                                             int(capture["hard_seed"]))),
-        "experiment targets": target_plans(experiments),
+        "targets": target_plans(experiments),
     }
 
 
@@ -68,9 +71,9 @@ def main(argv: list[str] | None = None) -> None:
     report = {"sets": coverage_summary(turns, TRAINING), "reference": TRAINING,
               "units": "degrees; depth > 0: the lower end away from the front camera"}
     atomic.write_json(args.out, report)
-    tips = {name: {n: np.array([c[-1] for c in chains if len(c) == n]) for n in capture["module_counts"]}
+    tips = {LABELS[name]: {n: np.array([c[-1] for c in chains if len(c) == n]) for n in capture["module_counts"]}
             for name, chains in turns.items()}
-    plots.plot_tip_turns(args.figure, tips, TRAINING)
+    plots.plot_tip_turns(args.figure, tips, LABELS[TRAINING])
     print(json.dumps({name: {n: row["tip_depth_deg"]["max"] for n, row in per_n.items()}
                       for name, per_n in report["sets"].items()}))
 
