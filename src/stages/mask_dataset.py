@@ -81,7 +81,7 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
     maskset = MaskSet(np.array(masks, bool).reshape(-1, 3, patch.size, patch.size), np.array(volts, np.float32),
                       np.array(base), ids, meta)
     report = {"samples": len(records), "pairs": len(maskset), "unformed": len(unformed), "unformed_ids": unformed,
-              "source": source, "patch": patch.as_dict(), "frame": frame_cfg.as_dict()}
+              "source": source, "patch": patch.as_dict(), "frame": frame_cfg.as_dict(), "workers": workers}
     return maskset, report
 
 

@@ -73,7 +73,7 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
             "side_source": source}
     out = MaskSet(masks, base.volts[keep], base.base[keep], [base.ids[i] for i in keep], meta)
     return out, {"samples": len(base), "pairs": len(out), "unformed": len(unformed), "unformed_ids": unformed,
-                 "source": source}
+                 "source": source, "workers": workers}
 
 
 MIN_IMAGES_PER_WORKER = 50  # below this a worker process costs more to start than it saves
