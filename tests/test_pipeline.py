@@ -21,7 +21,7 @@ from src.experiments.config import experiment_names
 def test_smoke_pipeline_runs_through_dvc(tmp_path):
     ws = smoke.run(tmp_path / "ws")
     summary = json.loads((ws / "data/capture/summary.json").read_text())
-    assert summary["grid"]["planned"] == 27 and summary["poses"]["planned"] == 10
+    assert summary["grid"]["planned"] == 27 and summary["poses"]["planned"] == 15  # 2 random, 1 bent per N
     assert len(list((ws / "data/capture/grid").glob("grid_*.png"))) == 27
     tilted = json.loads((ws / "data/capture_tilted/summary.json").read_text())  # the grid once more, tilted bases
     assert sum(s["planned"] for s in tilted["sets"].values()) == 27 and len(tilted["sets"]) == 6
@@ -29,8 +29,8 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert sum(s["planned"] for s in context["sets"].values()) == 27 and sum(context["positions"].values()) == 27
     coco = COCO(str(ws / "data/coco/modules/train.json"))
     val = COCO(str(ws / "data/coco/modules/val.json"))
-    assert len(coco.imgs) + len(val.imgs) == 10
-    assert len(coco.anns) + len(val.anns) == 2 * (1 + 2 + 3 + 4 + 5)  # one instance per module
+    assert len(coco.imgs) + len(val.imgs) == 15
+    assert len(coco.anns) + len(val.anns) == 3 * (1 + 2 + 3 + 4 + 5)  # one instance per module
     lock = yaml.safe_load((ws / "dvc.lock").read_text())
     assert set(lock["stages"]) >= {"capture", "coco@modules", "module_segmenter", "actuator_segmenter",
                                    "evaluate_perception"}
