@@ -83,12 +83,15 @@ class InterruptedVent(RecordingRig):
 def test_a_signal_during_the_vent_waits_until_it_is_sent(signum):
     rig = InterruptedVent(signum)
     rig.apply(np.full((2, 3), 4.0))
-    previous = signal.signal(signal.SIGTERM, lambda s, f: (_ for _ in ()).throw(SystemExit(128 + s)))
+    # the handlers an operator's process has (the suite may leave others behind): Ctrl-C raises, SIGTERM exits
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+                signal.SIGTERM: signal.signal(signal.SIGTERM, lambda s, f: (_ for _ in ()).throw(SystemExit(128 + s)))}
     try:
         with pytest.raises((KeyboardInterrupt, SystemExit)):
             rig.vent()
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     assert len(rig.sent) == 2 and not rig.sent[-1].any() and not rig.volts.any()
 
 
