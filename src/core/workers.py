@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
 ENV = "PIPELINE_WORKERS"
-T, R = TypeVar("T"), TypeVar("R")
+S, T, R = TypeVar("S"), TypeVar("T"), TypeVar("R")
 
 
 def worker_count(items: int | None = None) -> int:
@@ -29,20 +29,31 @@ def worker_count(items: int | None = None) -> int:
     return n if items is None else max(1, min(n, items))
 
 
-def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int,
-                initializer: Callable[..., Any] | None = None, initargs: tuple = ()) -> Iterator[R]:
-    """`fn` over `items` in `workers` processes (each set up once by `initializer(*initargs)`), results in order.
+def ordered_map(fn: Callable[[S, T], R], items: Iterable[T], workers: int, setup: Callable[..., S],
+                *setup_args: Any) -> Iterator[R]:
+    """`fn(state, item)` for each of `items`, in `workers` processes, results in order. Each process makes its
+    `state = setup(*setup_args)` once (a rig, loaded models); one worker makes it here and keeps it here.
 
-    `fn` and `initializer` must be module-level functions. One worker runs them here, set-up included.
+    `fn` and `setup` must be module-level functions, and `setup_args` picklable, when `workers` > 1.
     """
     items = list(items)
     if workers <= 1 or len(items) <= 1:
-        if initializer is not None:
-            initializer(*initargs)
-        yield from map(fn, items)
+        state = setup(*setup_args)
+        yield from (fn(state, item) for item in items)
         return
-    with multiprocessing.get_context("spawn").Pool(workers, initializer, initargs) as pool:
-        yield from pool.imap(fn, items)  # leaving early (an error, Ctrl-C) terminates the workers
+    with multiprocessing.get_context("spawn").Pool(workers, _set_up, (fn, setup, setup_args)) as pool:
+        yield from pool.imap(_run, items)  # leaving early (an error, Ctrl-C) terminates the workers
+
+
+_PROCESS: dict = {}  # in a worker process: its fn and the state its setup made
+
+
+def _set_up(fn: Callable, setup: Callable, setup_args: tuple) -> None:
+    _PROCESS.update(fn=fn, state=setup(*setup_args))
+
+
+def _run(item: Any) -> Any:
+    return _PROCESS["fn"](_PROCESS["state"], item)
 
 
 def threads_per_worker(workers: int) -> int:

@@ -182,36 +182,33 @@ def capture_set(
         workers = 1  # one robot on the frame, one serial port
     elif workers is None:
         workers = worker_count(len(todo) // MIN_SAMPLES_PER_WORKER)
-    try:
-        with open(directory / MANIFEST, "a") as manifest:
-            captured = ordered_map(_capture_one, todo, workers, _set_up_worker, (rig_for, directory, annotate))
-            for sample_id in tqdm(captured, desc=desc, unit="img", total=len(todo), disable=not todo):
-                manifest.write(json.dumps(planned[sample_id]) + "\n")
-                manifest.flush()
-                os.fsync(manifest.fileno())
-    finally:
-        _WORKER.clear()  # the caller's rig stays the caller's
+    with open(directory / MANIFEST, "a") as manifest:
+        captured = ordered_map(_capture_one, todo, workers, _capture_state, rig_for, directory, annotate)
+        for sample_id in tqdm(captured, desc=desc, unit="img", total=len(todo), disable=not todo):
+            manifest.write(json.dumps(planned[sample_id]) + "\n")
+            manifest.flush()
+            os.fsync(manifest.fileno())
     _remove_unplanned(directory, set(planned))
     return {"planned": len(plan), "captured": len(todo), "reused": len(done)}
 
 
 MIN_SAMPLES_PER_WORKER = 20  # below this a worker process costs more to start than it saves
-_WORKER: dict = {}  # what `_capture_one` captures with, in this process
 
 
-def _set_up_worker(rig_for: Callable[[int], Rig], directory: Path, annotate: bool) -> None:
-    _WORKER.update(rig_for=rig_for, directory=directory, annotate=annotate)
+def _capture_state(rig_for: Callable[[int], Rig], directory: Path, annotate: bool) -> tuple:
+    return rig_for, directory, annotate
 
 
-def _capture_one(sample: Sample) -> str:
+def _capture_one(state: tuple, sample: Sample) -> str:
     """Capture one sample and write its files (not its manifest line); returns its id."""
-    directory, rig = _WORKER["directory"], _WORKER["rig_for"](sample.n_modules)
+    rig_for, directory, annotate = state
+    rig = rig_for(sample.n_modules)
     rig.reseed(sample.seed)
     frame = rig.step(np.asarray(sample.volts))
     atomic.write_png(directory / sample.file, frame.image)
     if frame.labels is not None:
         atomic.write_png(directory / "labels" / sample.file, frame.labels)
-        if _WORKER["annotate"]:
+        if annotate:
             h, w = frame.labels.shape
             doc = labelme_document(sample.file, h, w, shapes_from_labels(frame.labels))
             atomic.write_json(directory / f"{sample.id}.json", doc)

@@ -60,7 +60,7 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
     workers = 1 if torch.cuda.is_available() else worker_count(len(records) // MIN_IMAGES_PER_WORKER)
     items = [(grid / rec["file"], int(rec["n_modules"]), pair_module(rec)) for grid, _, rec in records]
     chain = (source, models, patches, module_score_thresh, frame_cfg, workers, perception if workers == 1 else None)
-    seen = tqdm(ordered_map(_observe_pair, items, workers, _set_up_chain, chain), desc="mask dataset", unit="img",
+    seen = tqdm(ordered_map(_observe_pair, items, workers, _chain_state, *chain), desc="mask dataset", unit="img",
                 total=len(items))
     masks, volts, base, ids, unformed = [], [], [], [], []
     base_of: dict[str, int] = {}
@@ -74,7 +74,6 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
         volts.append(rec["volts"][pair_module(rec)])
         base.append(i)
         ids.append(sample_id)
-    _WORKER.clear()
     meta = {"patch": patch.as_dict(), "v_max": 5.0, "source": source, "augmentation": None}
     if frame_cfg.kind != "box":  # no key: the paper's box frame
         meta["frame"] = frame_cfg.as_dict()
@@ -86,7 +85,6 @@ def build(grids: list[Path], models: Path, source: str, patches: dict, frame: di
 
 
 MIN_IMAGES_PER_WORKER = 50  # below this a worker process costs more to start (two models to load) than it saves
-_WORKER: dict = {}  # the perception chain `_observe_pair` uses, in this process
 
 
 def _chain(source: str, models: Path, patches: dict, module_score_thresh: float | None
@@ -99,21 +97,22 @@ def _chain(source: str, models: Path, patches: dict, module_score_thresh: float 
     return OraclePerception(patch), patch
 
 
-def _set_up_chain(source: str, models: Path, patches: dict, module_score_thresh: float | None, frame: FrameConfig,
-                  workers: int, perception: LearnedPerception | OraclePerception | None) -> None:
-    """`perception`: the chain already loaded in this process (one worker); None: load it here."""
+def _chain_state(source: str, models: Path, patches: dict, module_score_thresh: float | None, frame: FrameConfig,
+                 workers: int, perception: LearnedPerception | OraclePerception | None) -> tuple:
+    """(source, perception chain, frame) for `_observe_pair`. `perception`: the chain already loaded in this process
+    (one worker); None: load it here."""
     if perception is None:
         torch.set_num_threads(threads_per_worker(workers))
         torch.set_flush_denormal(True)
         perception = _chain(source, models, patches, module_score_thresh)[0]
-    _WORKER.update(source=source, perception=perception, frame=frame)
+    return source, perception, frame
 
 
-def _observe_pair(item: tuple[Path, int, int]) -> tuple[np.ndarray | None, str]:
+def _observe_pair(state: tuple, item: tuple[Path, int, int]) -> tuple[np.ndarray | None, str]:
     """(the pair module's L/C/R masks, "") of one grid image, or (None, why not)."""
-    path, n, m = item
-    image, perception, frame = atomic.read_png(path), _WORKER["perception"], _WORKER["frame"]
-    if _WORKER["source"] == "oracle":
+    (source, perception, frame), (path, n, m) = state, item
+    image = atomic.read_png(path)
+    if source == "oracle":
         obs = perception.observe(image, atomic.read_png(path.parent / "labels" / path.name, rgb=False), frame)
     else:
         obs = perception.observe(image, frame)

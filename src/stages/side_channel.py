@@ -50,15 +50,12 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
         raise ValueError(f"side_channel.source must be 'learned' or 'oracle', got {source!r}")
     device = default_device()
     workers = 1 if device.type == "cuda" else worker_count(len(base) // MIN_IMAGES_PER_WORKER)
-    detector = ModuleDetector(models / "module_segmenter_side.pt", device, module_score_thresh) if (
-        source == "learned" and workers == 1) else None
-    items = [(*records[sid], base.meta["frame"], base.size) for sid in base.ids]
-    seen = ordered_map(_side_silhouette, items, workers, _set_up_detector,
-                       (source, models, module_score_thresh, workers, detector))
+    seen = ordered_map(_side_silhouette, [records[sid] for sid in base.ids], workers, _detector_state, source, models,
+                       module_score_thresh, workers, device, base.meta["frame"], base.size)
     frame: FrameConfig | None = None
     keep, channel, unformed = [], [], []
     for i, (sid, (count, silhouette, side_frame)) in enumerate(zip(base.ids, tqdm(seen, desc="side channel", unit="img",
-                                                                                   total=len(items)), strict=True)):
+                                                                                   total=len(base.ids)), strict=True)):
         n = int(records[sid][1]["n_modules"])
         if silhouette is None:
             unformed.append({"id": sid, "why": f"{count} modules in the side view" + (f" of {n}" if n != 1 else "")})
@@ -66,7 +63,6 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
         frame = frame or side_frame
         keep.append(i)
         channel.append(silhouette)
-    _WORKER.clear()
     keep = np.array(keep, int)
     masks = np.concatenate([base.masks[keep], np.array(channel, bool).reshape(len(keep), 1, base.size, base.size)], 1)
     meta = {**base.meta, "views": ["front", "side"], "side_frame": frame.as_dict() if frame else None,
@@ -77,26 +73,27 @@ def add_side_channel(base: MaskSet, side_dirs: list[Path], source: str, models: 
 
 
 MIN_IMAGES_PER_WORKER = 50  # below this a worker process costs more to start than it saves
-_WORKER: dict = {}  # what `_side_silhouette` detects with, in this process
 
 
-def _set_up_detector(source: str, models: Path, module_score_thresh: float | None, workers: int,
-                     detector: ModuleDetector | None) -> None:
-    """`detector`: the one already loaded in this process (one worker); None: load it here if learned."""
-    if source == "learned" and detector is None:
-        torch.set_num_threads(threads_per_worker(workers))
-        torch.set_flush_denormal(True)
-        detector = ModuleDetector(models / "module_segmenter_side.pt", torch.device("cpu"), module_score_thresh)
-    _WORKER.update(source=source, detector=detector)
+def _detector_state(source: str, models: Path, module_score_thresh: float | None, workers: int,
+                    device: torch.device, front_frame: dict, size: int) -> tuple:
+    """(the side module detector or None for oracle, the base set's frame, patch size) for `_side_silhouette`."""
+    detector = None
+    if source == "learned":
+        if workers > 1:
+            torch.set_num_threads(threads_per_worker(workers))
+            torch.set_flush_denormal(True)
+        detector = ModuleDetector(models / "module_segmenter_side.pt", device, module_score_thresh)
+    return detector, front_frame, size
 
 
-def _side_silhouette(item: tuple[Path, dict, dict, int]) -> tuple[int, np.ndarray | None, FrameConfig | None]:
+def _side_silhouette(state: tuple, item: tuple[Path, dict]) -> tuple[int, np.ndarray | None, FrameConfig | None]:
     """(modules in the side view, the pair module's silhouette or None, the side frame) of one side image."""
-    side_dir, rec, front_frame, size = item
+    (detector, front_frame, size), (side_dir, rec) = state, item
     image = atomic.read_png(side_dir / rec["file"])
     n, m = int(rec["n_modules"]), pair_module(rec)
-    if _WORKER["source"] == "learned":  # the front view sets the count at run time, so only the best n are kept
-        own = _WORKER["detector"].detect(image, keep=n)[1]
+    if detector is not None:  # learned; the front view sets the count at run time, so only the best n are kept
+        own = detector.detect(image, keep=n)[1]
     else:
         own = gt_module_masks(atomic.read_png(side_dir / "labels" / rec["file"], rgb=False))
     if len(own) != n:
