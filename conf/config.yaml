@@ -16,7 +16,7 @@ initial_volts: 0.0         # every run starts from the vented robot (this voltag
 max_skipped_steps: 3       # consecutive steps skipped on a module-count mismatch before a run ends
 seed: 0                    # sensor-noise streams of the sim derive from it (per target and per run)
 perception: null           # learned | oracle: overrides every variant's perception (oracle: sim only)
-variants: null             # e.g. [ours, paper]: run only these of the experiment's variants (null: all)
+only_variants: null        # e.g. [ours, paper]: run only these of the experiment's variants (null: all)
 models_dir: models         # checkpoints: module_segmenter.pt, actuator_segmenter.pt, reconstructor.pt,
                            # and each variant's `checkpoint`
 out_dir: null              # a run's reports; null: reports/experiments/<exp.name>/

@@ -43,7 +43,7 @@ RUN = "paper_n1_rightward_t0"
 
 def tiny(models: Path, out: Path, *extra: str) -> dict:
     """structural, paper only, N = 1, rightward, 2 steps, oracle perception."""
-    return experiment_config("structural", models, out, "variants=[paper]", *extra)
+    return experiment_config("structural", models, out, "only_variants=[paper]", *extra)
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -68,7 +68,7 @@ def cli(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 def cli_overrides(models: Path, out: Path, *extra: str) -> list[str]:
-    return tiny_overrides("structural", models, out, "variants=[paper]", *extra)
+    return tiny_overrides("structural", models, out, "only_variants=[paper]", *extra)
 
 
 # --- 1. the output folder is the run's own ---------------------------------------------------------------------
@@ -144,7 +144,7 @@ def test_the_evaluate_stages_folders_are_the_experiments_own(tmp_path, exp):
     ("target.image=''", "target.image"),
     ("target.labels=''", "target.labels"),
     ("target.labels=labels.png", "target.labels"),  # a label map without its image
-    ("variants=[]", "variants"),
+    ("only_variants=[]", "only_variants"),
     ("exp.module_counts=[]", "module_counts"),
     ("exp.postures=[]", "postures"),
     ("exp.title=''", "title"),

@@ -143,8 +143,8 @@ def test_ours_and_paper_are_compared_on_the_postures_both_finished():
 
     runs = [run("ours", "twisted", 0.4), run("ours", "forward", 1.0), run("ours", "leftward", 0.2),
             run("paper", "twisted", 0.6), run("paper", "forward", None, "failed"), run("paper", "leftward", 0.4),
-            run("paper", "leftward", 0.1, condition="dim")]
-    # forward failed for paper, so it leaves ours' mean too; the dim-light run is another condition
+            run("paper:dim", "leftward", 0.1, condition="dim")]
+    # forward failed for paper, so it leaves ours' mean too; the dim-light run is another series
     assert paired_finals({"runs": runs}, "ours", "paper") == {4: (pytest.approx(0.3), pytest.approx(0.5), 2)}
     assert paired_finals({"runs": runs[:3]}, "ours", "paper") == {}
 
@@ -214,7 +214,8 @@ def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_pa
         return rigs[-1]
 
     cfg = experiment_config("structural", tiny_models, tmp_path / "out", "exp.module_counts=[2]",
-                            "exp.postures=[rightward,leftward]", "steps=4", "max_skipped_steps=2", "variants=[paper]")
+                            "exp.postures=[rightward,leftward]", "steps=4", "max_skipped_steps=2",
+                            "only_variants=[paper]")
     with pytest.raises(ExperimentError, match="1 of 2 runs failed"):
         run_experiment(cfg, rig_factory=factory, raise_on_failure=True)
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
@@ -235,7 +236,7 @@ def test_experiments_average_frames_and_report_the_lower_noise_floor(tiny_models
 
     for k in (16, 1):  # 16: conf/config.yaml
         cfg = experiment_config("structural", tiny_models, tmp_path / f"k{k}", f"frames_per_capture={k}",
-                                "variants=[paper]")
+                                "only_variants=[paper]")
         run_experiment(cfg, rig_factory=factory)
         metrics = json.loads((tmp_path / f"k{k}" / "metrics.json").read_text())
         assert metrics["frames_per_capture"] == k and metrics["gains"] == {"paper": 0.5}
@@ -265,7 +266,7 @@ def test_rig_vents_when_interrupted_mid_experiment(tiny_models, tmp_path, clean_
         rigs.append(Interrupted(cfg, n))
         return rigs[-1]
 
-    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "steps=6", "variants=[paper]")
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out", "steps=6", "only_variants=[paper]")
     with pytest.raises(error):
         run_experiment(cfg, rig_factory=factory)
     rig = rigs[0]
@@ -283,7 +284,7 @@ def test_partial_results_survive_a_kill(tiny_models, tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "src.run_experiment", "exp=structural", f"models_dir={tiny_models}",
            f"out_dir={out}", "perception=oracle", "steps=30", "tracking=false", "exp.module_counts=[1]",
-           "exp.postures=[rightward,leftward]", "exp.variants.paper.reconstruct=false", "variants=[paper]"]
+           "exp.postures=[rightward,leftward]", "exp.variants.paper.reconstruct=false", "only_variants=[paper]"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     second = out / "runs" / "paper_n1_leftward_t0" / "steps.csv"
@@ -434,7 +435,7 @@ def test_a_one_camera_rig_leaves_the_two_view_variant_out_unless_it_is_named(tin
     m = run_experiment(cfg, rig_factory=factory)
     assert m["variants"] == ["ours", "paper"] and m["runs_finished"] == 2 and "ours_2view" in caplog.text
     named = experiment_config("structural", tiny_models, tmp_path / "named", "rig=hardware",
-                              "variants=[ours,ours_2view]")
+                              "only_variants=[ours,ours_2view]")
     with pytest.raises(ValueError, match="needs a second camera; rig=hardware has none"):
         run_experiment(named, rig_factory=factory)
     assert not (tmp_path / "named").exists()

@@ -117,15 +117,29 @@ def per_target(runs: list[dict], key: str) -> dict[str, float]:
     return {posture: float(np.mean(v)) for posture, v in groups.items()}
 
 
+def paired_targets(runs_a: list[dict], runs_b: list[dict], key: str = "final_nmse") -> list[tuple[float, float]]:
+    """(a, b) per target both finished, trials averaged: a run that fails (a module miscount) takes its target out
+    of both sides, so a comparison never credits whichever series failed on a hard target."""
+    a, b = per_target(runs_a, key), per_target(runs_b, key)
+    return [(a[t], b[t]) for t in sorted(set(a) & set(b))]
+
+
+def paired_means(runs_a: list[dict], runs_b: list[dict], key: str = "final_nmse") -> tuple[float, float, int] | None:
+    """Mean `key` of `a` and of `b` over the targets both finished, and how many; None without one."""
+    pairs = paired_targets(runs_a, runs_b, key)
+    if not pairs:
+        return None
+    a, b = np.array(pairs).T
+    return float(a.mean()), float(b.mean()), len(pairs)
+
+
 def paired_difference(runs_a: list[dict], runs_b: list[dict], key: str = "final_nmse",
                       scale_b: float = 1.0) -> dict | None:
     """Mean over the targets both finished of `a − scale_b · b`, with its bootstrap interval and the target count."""
-    a, b = per_target(runs_a, key), per_target(runs_b, key)
-    both = sorted(set(a) & set(b))
-    if not both:
+    d = [a - scale_b * b for a, b in paired_targets(runs_a, runs_b, key)]
+    if not d:
         return None
-    d = [a[t] - scale_b * b[t] for t in both]
-    return {"mean": round(float(np.mean(d)), 4), "ci95": bootstrap_ci(d), "targets": len(both)}
+    return {"mean": round(float(np.mean(d)), 4), "ci95": bootstrap_ci(d), "targets": len(d)}
 
 
 def interval_verdict(ci: list[float] | None, line: float, below: bool = True) -> str | None:

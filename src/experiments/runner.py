@@ -103,19 +103,19 @@ class Experiment:
 
 
 def build_controllers(cfg: dict) -> tuple[dict[str, VisualController], dict]:
-    """The experiment's controllers (those `variants=[...]` names), and the config with a side camera where a two-view
-    variant runs: every variant then sees the same rig."""
+    """The experiment's controllers (those `only_variants=[...]` names), and the config with a side camera where a
+    two-view variant runs: every variant then sees the same rig."""
     exp, v_max = cfg["exp"], float(cfg["rig"]["v_max"])
     drop = MUSCLES.index(exp["mask_drop"]["channel"]) if exp["mask_drop"] else None
     cache: dict = {}
-    chosen = cfg.get("variants") or list(exp["variants"])
+    chosen = cfg.get("only_variants") or list(exp["variants"])
     controllers = {name: build_controller(name, variant, models_dir=cfg["models_dir"], v_max=v_max,
                                           perception=cfg["perception"], drop_channel=drop, cache=cache,
                                           perception_chain=cfg["perception_chain"])
                    for name, variant in exp["variants"].items() if name in chosen}
     two_view = [name for name, c in controllers.items() if getattr(c.perception, "uses_side", False)]
-    if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("variants") is None:
-        log.warning("rig=%s has one camera: leaving out the two-view variants %s (name variants=[...] to "
+    if two_view and cfg["rig"]["kind"] not in SIDE_CAMERA_RIGS and cfg.get("only_variants") is None:
+        log.warning("rig=%s has one camera: leaving out the two-view variants %s (name only_variants=[...] to "
                     "choose)", cfg["rig"]["kind"], two_view)
         controllers = {name: c for name, c in controllers.items() if name not in two_view}
     elif two_view:

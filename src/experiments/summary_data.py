@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from src.experiments.metrics import paired_means
+
 PAPER = "paper"  # the variant the paper's figures describe
 NOAUG = "paper_noaug"
 OURS = "ours"  # canonical frames + near pairs + delta
@@ -111,40 +113,29 @@ def grows(values: dict[int, float]) -> bool | None:
 
 
 # --- pairing -------------------------------------------------------------------------------------
-def _finals_by_run(exp: dict, series: str, key: str, nominal_only: bool) -> dict[int, dict[tuple[str, int], float]]:
-    """{N: {(posture, trial): final `key`}} of the finished runs of one series."""
-    out: dict[int, dict[tuple[str, int], float]] = {}
-    for r in exp["runs"]:
-        if r["series"] == series and r.get("status") == "finished" and r.get(key) is not None \
-                and (not nominal_only or r.get("condition") == "nominal"):
-            out.setdefault(int(r["n_modules"]), {})[(r["posture"], int(r["trial"]))] = r[key]
-    return out
+def series_runs(exp: dict | None, series: str, n: int) -> list[dict]:
+    """The runs of one series at N = n (a series names its condition unless nominal: `ours`, `ours:payload`)."""
+    return [] if exp is None else [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n]
 
 
-def paired_finals(exp: dict | None, a: str, b: str, key: str = "final_nmse", nominal_only: bool = True,
+def paired_finals(exp: dict | None, a: str, b: str, key: str = "final_nmse",
                   exp_b: dict | None = None) -> dict[int, tuple[float, float, int]]:
-    """Per N: mean final `key` of `a` and of `b` over the (posture, trial) runs that both finished, and how many.
-
-    A run that fails (a module miscount) drops out of its own series' mean only; comparing the two means
-    over different postures would credit whichever series failed on a hard posture. `nominal_only`: runs
-    of the nominal condition only (a perturbed series, `ours:affine`, set `False`). `exp_b`: `b`'s runs come
-    from that experiment (same postures and targets, e.g. mask loss against structural).
-    """
+    """Per N: mean final `key` of series `a` and of `b` over the targets both finished, and how many
+    (`metrics.paired_targets`). `exp_b`: `b`'s runs come from that experiment (same targets, e.g. mask loss
+    against structural)."""
     if exp is None:
         return {}
-    runs_a = _finals_by_run(exp, a, key, nominal_only)
-    runs_b = _finals_by_run(exp if exp_b is None else exp_b, b, key, nominal_only)
+    other = exp if exp_b is None else exp_b
     out = {}
-    for n in sorted(runs_a):
-        common = sorted(set(runs_a[n]) & set(runs_b.get(n, {})))
-        if common:
-            out[n] = (float(np.mean([runs_a[n][k] for k in common])), float(np.mean([runs_b[n][k] for k in common])),
-                      len(common))
+    for n in sorted({int(r["n_modules"]) for r in exp["runs"] if r["series"] == a}):
+        pair = paired_means(series_runs(exp, a, n), series_runs(other, b, n), key)
+        if pair is not None:
+            out[n] = pair
     return out
 
 
 def paired_tip_errors(exp: dict | None, a: str, b: str, n: int,
                       exp_b: dict | None = None) -> tuple[float, float, int] | None:
-    """Mean final tip error (mm) of series `a` and of `b` (in `exp_b` if given) at N = n over the (posture,
-    trial) runs both finished."""
-    return paired_finals(exp, a, b, "final_tip_error_mm", nominal_only=False, exp_b=exp_b).get(n)
+    """Mean final tip error (mm) of series `a` and of `b` (in `exp_b` if given) at N = n over the targets both
+    finished."""
+    return paired_finals(exp, a, b, "final_tip_error_mm", exp_b=exp_b).get(n)

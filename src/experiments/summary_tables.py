@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from src.experiments.metrics import NOISE, interval_verdict, is_random, paired_difference
-from src.experiments.summary_data import PAPER, result
+from src.experiments.summary_data import PAPER, result, series_runs
 
 
 def fmt(x: float | None, nd: int = 2) -> str:
@@ -47,11 +47,6 @@ def difference_text(d: dict | None, nd: int = 3) -> str:
         return "–"
     lo, hi = d["ci95"]
     return f"{d['mean']:+.{nd}f} [{lo:+.{nd}f}, {hi:+.{nd}f}] ({d['targets']} targets)"
-
-
-def series_runs(exp: dict | None, series: str, n: int) -> list[dict]:
-    """The runs of one series at N = n (a series names its condition unless nominal: `ours`, `ours:payload`)."""
-    return [] if exp is None else [r for r in exp["runs"] if r["series"] == series and int(r["n_modules"]) == n]
 
 
 def margin(exp: dict | None, a: str, b: str, n: int, key: str = "final_nmse", scale_b: float = 1.0,

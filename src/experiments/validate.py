@@ -60,10 +60,10 @@ def _validate_exp(cfg: dict) -> None:
         raise ValueError(f"{where}: trials must be a positive integer, got {exp['trials']!r}")
     if not exp["variants"]:
         raise ValueError(f"{where}: no controller variants")
-    chosen = cfg.get("variants")
+    chosen = cfg.get("only_variants")
     if chosen is not None and (isinstance(chosen, str) or not chosen or set(chosen) - set(exp["variants"])):
         what = "an empty list" if chosen in ([], "") else repr(chosen)
-        raise ValueError(f"variants: {what}; name some of the variants of {where} ({sorted(exp['variants'])}) or "
+        raise ValueError(f"only_variants: {what}; name some of the variants of {where} ({sorted(exp['variants'])}) or "
                          "leave it null (all)")
     _validate_random_targets(exp["random_targets"], where)
     drop = exp["mask_drop"]
