@@ -18,6 +18,7 @@ import numpy as np
 
 from src.control.law import control_update
 from src.control.perception import FramePerception
+from src.control.servo import SecantServo, patch_features
 from src.core.labels import MUSCLES
 from src.learning.models import MaskFiller, VoltageEstimator
 from src.perception.frames import FrameConfig
@@ -99,7 +100,7 @@ class WholeBodyController(VisualController):
     def __init__(self, perception: FramePerception, predictor: VoltageEstimator, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
                  target_in_current_base: bool = False, null_step_weight: float = 0.0,
-                 gain_decay_steps: float | None = None, name: str = "") -> None:
+                 gain_decay_steps: float | None = None, servo: SecantServo | None = None, name: str = "") -> None:
         v_max = predictor.v_max if v_max is None else float(v_max)
         if abs(v_max - predictor.v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
@@ -142,6 +143,7 @@ class WholeBodyController(VisualController):
         if self.gain_decay_steps is not None and not self.gain_decay_steps > 0:
             raise ValueError(f"controller {name!r}: gain_decay_steps = {gain_decay_steps} must be > 0 (or null)")
         self.steps_taken = 0  # since the target was set
+        self.servo = servo  # a closed-loop correction of the network's step (src/control/servo.py), or None
 
     def _on_target(self, obs: Observation) -> None:
         masks = obs.masks
@@ -152,6 +154,8 @@ class WholeBodyController(VisualController):
             masks = np.concatenate([masks, obs.side_masks], 1)
         self.target_masks = masks
         self.steps_taken = 0
+        if self.servo is not None:
+            self.servo.reset()
 
     def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
         volts = np.asarray(volts, float)
@@ -188,6 +192,9 @@ class WholeBodyController(VisualController):
             self.gain / (1.0 + self.steps_taken / self.gain_decay_steps)
         self.steps_taken += 1
         new = control_update(volts, v_hat, gain, self.v_max)
+        if self.servo is not None:
+            scale = image_px_per_patch_px(obs)
+            new = self.servo.step(patch_features(masks, scale), patch_features(target, scale), volts, new)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
@@ -232,6 +239,13 @@ def rebase_target(target: np.ndarray, target_mats: np.ndarray, current_mats: np.
         for c in range(target.shape[1]):
             out[i, c] = cv2.warpAffine(target[i, c].astype(np.uint8), warp, (size, size), flags=cv2.INTER_NEAREST) > 0
     return out
+
+
+def image_px_per_patch_px(obs: Observation) -> np.ndarray:
+    """(N,) how many image pixels one patch pixel spans, per module (canonical frames: their affines' scale)."""
+    if obs.matrices is not None:
+        return 1.0 / np.hypot(obs.matrices[:, 0, 0], obs.matrices[:, 0, 1])
+    return obs.windows[:, 2] / obs.masks.shape[-1]
 
 
 def _rotation(mat: np.ndarray) -> np.ndarray:

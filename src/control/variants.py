@@ -1,6 +1,7 @@
 """Controller variants are configuration (conf/controller/*.yaml): this turns one into a controller.
 
-    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain)
+    kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain;
+                    servo: a closed-loop correction of its step, src/control/servo.py)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
 Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
@@ -9,12 +10,14 @@ Checkpoint names are relative to `models_dir`, where the segmenters and the reco
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 from src.config import load_perception_chain
 from src.control.controller import VisualController, WholeBodyController
 from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
+from src.control.servo import SecantServo
 from src.data.atomic import LoadError
 from src.learning.models import MaskFiller, VoltageEstimator
 from src.perception.extractor import PatchConfig
@@ -22,7 +25,7 @@ from src.perception.frames import FrameConfig
 
 KEYS = {
     "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain", "target_in_current_base",
-                "null_step_weight", "gain_decay_steps"},
+                "null_step_weight", "gain_decay_steps", "servo"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 REQUIRED = {"learned": {"kind", "checkpoint", "perception", "reconstruct"}, "ibvs": KEYS["ibvs"]}
@@ -80,6 +83,15 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         raise FileNotFoundError(f"controller {name!r}: {e}") from e
 
 
+def _servo(name: str, settings: dict | None, v_max: float) -> SecantServo | None:
+    if settings is None:
+        return None
+    keys = set(inspect.signature(SecantServo).parameters) - {"v_max", "name"}
+    if not isinstance(settings, dict) or set(settings) - keys:
+        raise ValueError(f"controller {name!r}: servo must be a mapping of {sorted(keys)}, got {settings!r}")
+    return SecantServo(v_max, name=name, **{k: float(v) for k, v in settings.items()})
+
+
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
            drop_channel: int | None, chain: dict, cache: dict) -> VisualController:
     if kind == "learned":
@@ -96,7 +108,8 @@ def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perc
                                    gain=variant.get("gain"), v_max=v_max, drop_channel=drop_channel,
                                    target_in_current_base=bool(variant.get("target_in_current_base", False)),
                                    null_step_weight=float(variant.get("null_step_weight") or 0.0),
-                                   gain_decay_steps=variant.get("gain_decay_steps"), name=name)
+                                   gain_decay_steps=variant.get("gain_decay_steps"),
+                                   servo=_servo(name, variant.get("servo"), v_max), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
     patch = PatchConfig.from_dict(chain["patches"])  # used by the oracle only
