@@ -7,6 +7,7 @@ import pytest
 
 from src.experiments import metrics as M
 from src.experiments.config import compose_config
+from src.experiments.summary_sections import structural_variants
 from src.experiments.summary_tables import paired_table, posture_table
 from src.experiments.targets import random_targets
 from src.experiments.validate import validate
@@ -102,3 +103,12 @@ def test_the_report_pairs_targets_and_folds_random_ones_into_one_column():
     rows = posture_table(runs, ["ours"], ["twisted", "random_00", "random_01"])
     assert rows[0] == "| series | N | twisted | random (2, mean) |"
     assert rows[2] == "| ours | 1 | 0.20 | 0.20 |"
+
+
+def test_a_further_structural_variant_is_shown_and_compared_with_what_it_extends():
+    results = dict.fromkeys(["paper", "ours", "ours_servo", "ours_2view_servo", "ours_2view", "ours:dim"], {})
+    variants, pairs = structural_variants(results)
+    assert variants == ["ours", "ours_2view", "paper", "ours_2view_servo", "ours_servo"]
+    assert ("ours_servo", "ours") in pairs and ("ours_2view_servo", "ours_2view") in pairs
+    assert ("ours_servo", "paper") in pairs and ("ours", "paper") in pairs
+    assert structural_variants({"ours": {}, "paper": {}}) == (["ours", "paper"], [("ours", "paper")])

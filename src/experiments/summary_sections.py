@@ -70,8 +70,21 @@ def _variant_label(series: str) -> str:
     return "" if series.split(":")[0] == PAPER else f" ({series.split(':')[0]})"
 
 
+def structural_variants(results: dict) -> tuple[list[str], list[tuple[str, str]]]:
+    """The structural variants in table order (ours, ours_2view, paper, then any further one, e.g. ours_servo) and
+    the pairs compared: a further variant with the one it extends (ours_2view_servo: ours_2view) and with paper."""
+    known = [v for v in (OURS, OURS_2VIEW, PAPER) if v in results]
+    extra = sorted(v for v in results if ":" not in v and v not in known)
+    base = {v: max((k for k in (OURS, OURS_2VIEW) if v.startswith(f"{k}_")), key=len, default=OURS) for v in extra}
+    variants = [*known, *extra]
+    pairs = [(a, b) for a, b in ((OURS, PAPER), (OURS_2VIEW, OURS), (OURS_2VIEW, PAPER),
+                                 *((v, base[v]) for v in extra), *((v, PAPER) for v in extra))
+             if {a, b} <= set(variants)]
+    return variants, pairs
+
+
 def structural(exp: dict, figures: Path, md_dir: Path) -> list[str]:
-    variants = [v for v in (OURS, OURS_2VIEW, PAPER) if v in exp["metrics"]["results"]]
+    variants, pairs = structural_variants(exp["metrics"]["results"])
     lines = []
     for v in variants:
         curves = curves_for(exp, lambda s, n, v=v: f"N={n}" if s == v else None)
@@ -79,7 +92,6 @@ def structural(exp: dict, figures: Path, md_dir: Path) -> list[str]:
                                 "per N (mean ± std over postures)", reference=PAPER_N5_NMSE,
                                 reference_label="paper, N=5 final") if curves else None
         lines.extend([figure_link(fig, md_dir, f"structural curves, {v}"), ""])
-    pairs = [(a, b) for a, b in ((OURS, PAPER), (OURS_2VIEW, OURS), (OURS_2VIEW, PAPER)) if {a, b} <= set(variants)]
     if pairs:
         lines.extend(["Final normalized MSE, paired on the targets both finished (trials averaged): the mean "
                       "difference with its 95 % bootstrap interval; below zero, the first ends closer to its "
