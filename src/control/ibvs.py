@@ -14,8 +14,9 @@ import time
 
 import numpy as np
 
-from src.control.controller import StepResult, TargetError, VisualController, _ms
+from src.control.controller import StepResult, TargetError, VisualController, _ms, image_px_per_patch_px
 from src.control.perception import FramePerception
+from src.control.servo import patch_features
 from src.perception.pipeline import Observation
 from src.rig.base import Frame, Rig
 
@@ -23,20 +24,13 @@ FEATURES = ("x_px", "y_px", "sqrt_area_px")
 
 
 def mask_features(obs: Observation) -> np.ndarray:
-    """(N, 3 muscles, 3 features) in image pixels; NaN where a channel is missing."""
-    n, size = obs.n_modules, obs.masks.shape[-1]
-    out = np.full((n, 3, len(FEATURES)), np.nan)
-    coords = np.arange(size) + 0.5
-    for i in range(n):
-        x0, y0, side = obs.windows[i]
-        scale = side / size  # patch px -> image px
-        for c in range(3):
-            mask = obs.masks[i, c]
-            area = mask.sum()
-            if not obs.found[i, c] or area == 0:
-                continue
-            out[i, c] = (x0 + scale * (mask.sum(0) @ coords) / area, y0 + scale * (mask.sum(1) @ coords) / area,
-                         scale * np.sqrt(area))
+    """(N, 3 muscles, 3 features) in image pixels; NaN where a channel is missing: the servo's patch features
+    (src/control/servo.py) moved from each module's window into the image."""
+    windows = np.asarray(obs.windows, float).reshape(-1, 3)
+    out = patch_features(obs.masks, image_px_per_patch_px(obs)).reshape(obs.n_modules, 3, len(FEATURES))
+    out[..., 0] += windows[:, :1]
+    out[..., 1] += windows[:, 1:2]
+    out[~obs.found] = np.nan
     return out
 
 

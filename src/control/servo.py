@@ -31,11 +31,12 @@ def patch_features(masks: np.ndarray, px_per_patch_px: np.ndarray) -> np.ndarray
     """(N, C·3) features of (N, C, S, S) masks, in image pixels (`px_per_patch_px`: (N,)); NaN for an empty one."""
     n, c, size = masks.shape[0], masks.shape[1], masks.shape[-1]
     coords = np.arange(size) + 0.5
+    scale = np.asarray(px_per_patch_px, float)[:, None]
     area = masks.sum((2, 3)).astype(float)  # (N, C)
     with np.errstate(invalid="ignore", divide="ignore"):
-        x = (masks.sum(2) @ coords) / area  # column sums weighted by x
-        y = (masks.sum(3) @ coords) / area
-    feats = np.stack([x, y, np.sqrt(area)], -1) * np.asarray(px_per_patch_px, float)[:, None, None]
+        x = scale * (masks.sum(2) @ coords) / area  # column sums weighted by x
+        y = scale * (masks.sum(3) @ coords) / area
+    feats = np.stack([x, y, scale * np.sqrt(area)], -1)
     feats[area == 0] = np.nan
     return feats.reshape(n, c * N_FEATURES)
 
