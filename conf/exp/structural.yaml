@@ -10,4 +10,4 @@ defaults:
 name: structural
 title: Structural reconfiguration
 random_targets:
-  per_n: 15               # with the five named postures, 20 targets per N for each interval
+  per_n: 19               # with the five named postures, 24 targets per N: ours' N = 5 interval within ±0.05
