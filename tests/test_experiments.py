@@ -98,6 +98,12 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     for heading in ("Structural", "Repeatability", "Augmentation ablation", "Visual perturbations", "Payload",
                     "Mask loss", "Baseline"):
         assert f"## {heading}" in text
+    structural = json.loads((smoke_suite["experiments"] / "structural" / "metrics.json").read_text())["results"]
+    for by_n in structural.values():
+        for n, r in by_n.items():  # every module's end point, split by view axis
+            plane, depth = r["final_end_error_plane_mm_by_module"], r["final_end_error_depth_mm_by_module"]
+            assert len(plane) == len(depth) == int(n)
+    assert "module end error mm, image plane / depth" in text
     assert "*Not run.*" not in text
     assert "## Ours against the paper's method" in text and "Per-module breakdown" in text
     assert "Final normalized MSE by target posture" in text
@@ -414,6 +420,20 @@ def test_tip_error_splits_into_image_plane_and_depth_and_volt_errors_go_by_modul
     assert plane == pytest.approx(5.0) and depth == pytest.approx(12.0)
     assert module_volt_errors("1.0;2.0;3.0;0.0;0.0;0.0", "1.0;2.0;4.0;3.0;3.0;3.0") == [0.333, 3.0]  # rounded
     assert module_volt_errors("", "1;2;3") is None
+
+
+def test_module_end_errors_split_by_chain_position():
+    from src.experiments.metrics import module_end_errors_split_mm
+
+    target = np.zeros((5, 3))  # base + 2 modules of 2 segments
+    actual = np.zeros((5, 3))
+    actual[1] = [9.0, 9.0, 9.0]  # a mid-module point: not a module's end
+    actual[2] = [3.0, -12.0, 4.0]
+    actual[4] = [0.0, 7.0, 0.0]
+    plane, depth = module_end_errors_split_mm(target, actual, 2)
+    assert plane == [5.0, 0.0] and depth == [12.0, 7.0]
+    with pytest.raises(ValueError, match="3 modules"):
+        module_end_errors_split_mm(target, actual, 3)
 
 
 def test_noise_streams_of_targets_and_runs_never_coincide():

@@ -55,6 +55,19 @@ def tip_error_split_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tup
     return float(np.hypot(d[0], d[2])), float(abs(d[1]))
 
 
+def module_end_errors_split_mm(target_backbone: np.ndarray, backbone: np.ndarray,
+                               n_modules: int) -> tuple[list[float], list[float]]:
+    """(image-plane, depth) error in mm of each module's end point, top module first. A module's end error is
+    what the modules above it left plus its own: where the depth error starts down the chain shows which module
+    the front view misleads. The backbone has `segments` points per module after the base point."""
+    t, b = np.asarray(target_backbone, float), np.asarray(backbone, float)
+    if t.shape != b.shape or (len(b) - 1) % n_modules:
+        raise ValueError(f"backbones of shape {t.shape} and {b.shape} do not split into {n_modules} modules")
+    per_module = (len(b) - 1) // n_modules
+    d = b[per_module::per_module] - t[per_module::per_module]
+    return np.hypot(d[:, 0], d[:, 2]).round(2).tolist(), np.abs(d[:, 1]).round(2).tolist()
+
+
 def module_volt_errors(final_volts: str, target_volts: str) -> list[float] | None:
     """Mean |v − v_target| per module (chain position) from a run summary's ';'-joined voltage strings."""
     if not final_volts or not target_volts:
@@ -194,6 +207,8 @@ def aggregate(runs: list[dict]) -> dict:
             "final_tip_error_depth_mm_mean": _r(mean_std([r.get("final_tip_error_depth_mm") for r in rs])[0], 2),
             "final_volt_error_by_module": _mean_lists([module_volt_errors(r.get("final_volts", ""),
                                                                           r.get("target_volts", "")) for r in rs]),
+            "final_end_error_plane_mm_by_module": _mean_lists([r.get("final_end_error_plane_mm") for r in rs]),
+            "final_end_error_depth_mm_by_module": _mean_lists([r.get("final_end_error_depth_mm") for r in rs]),
             "steps_to_90pct": steps_to_fraction(mean_curve, 0.9),  # on the mean curve, as plotted
             "noise_floor_nmse_mean": _r(mean_std([r["noise_floor_nmse"] for r in rs])[0]),
             "condition_floor_nmse_mean": _r(mean_std([r.get("condition_floor_nmse") for r in rs])[0]),

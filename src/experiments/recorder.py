@@ -82,6 +82,10 @@ class RunRecorder:
         last = rows[-1] if rows else {}
         compute = [r["compute_ms"] for r in rows[1:] if r["compute_ms"] != "" and not r["skipped"]]
         noise = self.target.noise_mse
+        t, f = self.target.frame, self.last_frame
+        ends_plane = ends_depth = None
+        if f is not None and t.backbone_mm is not None and f.backbone_mm is not None:
+            ends_plane, ends_depth = M.module_end_errors_split_mm(t.backbone_mm, f.backbone_mm, self.spec.n_modules)
         return {
             **self.spec.fields(), "status": status, "error": error, "steps_done": max(len(rows) - 1, 0),
             "skipped_steps": sum(r["skipped"] for r in rows),
@@ -90,6 +94,7 @@ class RunRecorder:
             "final_tip_error_plane_mm": last.get("tip_error_plane_mm"),
             "final_tip_error_depth_mm": last.get("tip_error_depth_mm"),
             "final_backbone_error_mm": last.get("backbone_error_mm"),
+            "final_end_error_plane_mm": ends_plane, "final_end_error_depth_mm": ends_depth,
             "final_iou_mean": last.get("iou_mean"), "noise_floor_mse": _num(noise, 3),
             "noise_floor_nmse": _num(noise / self.first_mse if noise is not None and self.first_mse else None, 5),
             "condition_floor_nmse": _num(condition_mse / self.first_mse

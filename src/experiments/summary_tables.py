@@ -122,14 +122,18 @@ def per_n_table(exp: dict, series: list[str], condition_floor: bool = False, sce
 
 
 def breakdown_table(exp: dict, series: list[str]) -> list[str]:
-    """Per-module voltage error (by chain position, top first) and the tip error split by view axis."""
-    lines = ["| series | N | mean abs(v − v_target) per module, V (top → tip) | tip error mm: image plane | depth |",
-             "|---|---|---|---|---|"]
+    """Per module (by chain position, top first): the voltage error and its end point's error split by view axis,
+    image plane / depth; then the tip's."""
+    lines = ["| series | N | mean abs(v − v_target) per module, V (top → tip) | module end error mm, image plane / "
+             "depth (top → tip) | tip error mm: image plane | depth |", "|---|---|---|---|---|---|"]
     for s in series:
         for n in sorted(int(k) for k in exp["metrics"]["results"].get(s, {})):
             r = result(exp, s, n)
             per = r.get("final_volt_error_by_module")
-            lines.append(f"| {s} | {n} | {' · '.join(f'{v:.2f}' for v in per) if per else '–'} | "
+            plane, depth = r.get("final_end_error_plane_mm_by_module"), r.get("final_end_error_depth_mm_by_module")
+            ends = "–" if not (plane and depth) else " · ".join(
+                f"{p:.0f} / {d:.0f}" for p, d in zip(plane, depth, strict=True))
+            lines.append(f"| {s} | {n} | {' · '.join(f'{v:.2f}' for v in per) if per else '–'} | {ends} | "
                          f"{fmt(r.get('final_tip_error_plane_mm_mean'), 1)} | "
                          f"{fmt(r.get('final_tip_error_depth_mm_mean'), 1)} |")
     return lines
