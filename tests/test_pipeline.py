@@ -78,6 +78,19 @@ def test_smoke_pipeline_runs_through_dvc(tmp_path):
     assert "not in cache" in dvc("status", cwd=copy)
     dvc("pull", "-q", cwd=copy)
     assert "Data and pipelines are up to date" in dvc("status", cwd=copy)
+    # the training-seed study: the chain ours runs on retrained with seed 1, the rest restored from this build's cache
+    from src.bench import seeds
+
+    report = tmp_path / "seeds.json"
+    seeds.main(["--from", str(ws), "--dir", str(tmp_path / "seeds"), "--seeds", "1", "--report", str(report)])
+    study = json.loads(report.read_text())
+    seed_1 = study["by_seed"]["1"]
+    assert {"module_segmenter", "actuator_segmenter", "train@controller_ours"} <= set(seed_1["stages_s"])
+    assert "capture" not in seed_1["stages_s"]  # not captured again: the data is the build's
+    assert set(study["spread"]) == set(study["by_seed"]["0"]["structural"]) == {"2"}
+    assert all(s["seeds"] == 2 and s["std"] is not None for s in study["spread"].values())
+    retrained = Path(seed_1["workspace"]) / "models/controller_ours.pt"
+    assert retrained.read_bytes() != (ws / "models/controller_ours.pt").read_bytes()
 
 
 def test_a_default_workspace_runs_the_project_params_as_they_are(tmp_path):
