@@ -57,7 +57,7 @@ def headline_table(reports: Path) -> str:
     metrics = {experiment: _metrics(reports, experiment) for _, experiment, _ in HEADLINE_ROWS}  # each read once
     structural = metrics["structural"]
     counts = [str(n) for n in structural["module_counts"]]
-    postures = len(structural["postures"])
+    planned = {experiment: len(m["postures"]) for experiment, m in metrics.items()}  # targets per N
     lines = ["| final normalized MSE, mean over targets | " + " | ".join(f"N = {n}" for n in counts)
              + " | N = 5 tip error (depth part) |",
              "|---" * (len(counts) + 2) + "|"]
@@ -69,12 +69,14 @@ def headline_table(reports: Path) -> str:
             if r is None or r["final_nmse_mean"] is None:
                 cells.append("–")
                 continue
-            short = "" if r["runs"] == postures else f" ({r['runs']} of {postures})"
+            short = "" if r["runs"] == planned[experiment] else f" ({r['runs']} of {planned[experiment]})"
             cells.append(f"{r['final_nmse_mean']:.3f}{short}")
         tip = results.get(counts[-1])
         cells.append("–" if tip is None or tip["final_tip_error_mm_mean"] is None else
                      f"{tip['final_tip_error_mm_mean']:.0f} mm ({tip['final_tip_error_depth_mm_mean']:.0f})")
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        fewer = planned[experiment] != planned["structural"]  # the same N, fewer targets: say so
+        lines.append(f"| {label}{f' ({planned[experiment]} targets per N)' if fewer else ''} | "
+                     + " | ".join(cells) + " |")
     floor = structural["results"]["ours"]
     lines.append("| noise floor (two captures of the target) | "
                  + " | ".join(f"{floor[n]['noise_floor_nmse_mean']:.3f}" for n in counts) + " | – |")

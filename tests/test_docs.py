@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -87,3 +88,26 @@ def test_no_build_history_in_the_tree() -> None:
     found = subprocess.run(["git", "grep", "-niE", HISTORY.replace(r"\s?", "")], cwd=ROOT,
                            capture_output=True, text=True)
     assert found.stdout == "", found.stdout
+
+
+def test_the_headline_says_when_a_row_has_fewer_targets(tmp_path: Path) -> None:
+    from src.docs import HEADLINE_ROWS, headline_table
+
+    def result(runs: int) -> dict:
+        return {"final_nmse_mean": 0.1, "runs": runs, "final_tip_error_mm_mean": 20.0,
+                "final_tip_error_depth_mm_mean": 15.0, "noise_floor_nmse_mean": 0.002}
+
+    named = ["twisted", "forward", "rightward", "leftward", "backward"]
+    for experiment in {e for _, e, _ in HEADLINE_ROWS}:
+        postures = named + ([f"random_{i:02d}" for i in range(19)] if experiment == "structural" else [])
+        variants = {v for _, e, v in HEADLINE_ROWS if e == experiment}
+        runs = {"ours": 23}  # one target lost at N = 5
+        metrics = {"module_counts": [1, 5], "postures": postures,
+                   "results": {v: {"1": result(len(postures)), "5": result(runs.get(v, len(postures)))}
+                               for v in variants}}
+        (tmp_path / "experiments" / experiment).mkdir(parents=True)
+        (tmp_path / "experiments" / experiment / "metrics.json").write_text(json.dumps(metrics))
+    table = headline_table(tmp_path)
+    assert "| `ours` | 0.100 | 0.100 (23 of 24) |" in table
+    assert "| `ours_2view` | 0.100 | 0.100 |" in table
+    assert "| `paper_noaug` (5 targets per N) | 0.100 | 0.100 |" in table
