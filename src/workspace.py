@@ -42,13 +42,18 @@ def prepare(workspace: str | Path, profile: str = "smoke") -> Path:
     return ws
 
 
+def dvc_env() -> dict[str, str]:
+    """The environment a stage runs in: this interpreter's folder first on PATH, so `python` in a stage's cmd is
+    the one running DVC."""
+    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+
+
 def repro(workspace: str | Path, targets: list[str] | tuple[str, ...] = (),
           on_stage: Callable[[dict[str, float]], None] | None = None) -> dict[str, float]:
     """`dvc repro` in the workspace, its output passed through; the seconds of every stage that ran, from one
     "Running stage" line of DVC's to the next (hashing and caching included). `on_stage` gets the figures each
     time a stage ends, so a killed rebuild still leaves what it measured."""
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro", *targets], cwd=workspace, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro", *targets], cwd=workspace, env=dvc_env(),
                             stdout=subprocess.PIPE, text=True, bufsize=1)
     seconds: dict[str, float] = {}
     stage, started = None, time.monotonic()

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -81,7 +80,7 @@ def run_seed(source: Path, ws: Path, profile: str, seed: int) -> dict:
     ws = workspace.prepare(ws, profile)
     params = seeded_params(yaml.safe_load((ws / "params.yaml").read_text()), seed)
     (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env = workspace.dvc_env()
 
     def dvc(*args: str) -> None:
         subprocess.run([sys.executable, "-m", "dvc", *args], cwd=ws, env=env, check=True)
