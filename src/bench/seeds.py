@@ -7,8 +7,8 @@ are seed 0, and its DVC cache and lock serve every stage the seeds leave alone (
 are checked out, not run. Each further seed gets its own workspace under `--dir`, with the seeds of the module
 segmenter, the actuator segmenter and the `ours` controller set to it (the data, its splits and the targets stay
 as they are). DVC then retrains that chain, the mask set between and the reconstructor `ours` uses, and the
-structural experiment runs with `ours` alone: about 100 min per seed on 2 CPU cores. reports/bench/seeds.json is rewritten
-after each seed, and a seed already in it is not run again, so a stopped study goes on where it stopped.
+structural experiment runs with `ours` alone: about 100 min per seed on 2 CPU cores. reports/bench/seeds.json is
+rewritten after each seed, and a seed already in it is not run again, so a stopped study goes on where it stopped.
 
 The figure a lab wants is `spread`: per N, how far the N-module means of the seeds lie apart, beside the 95 %
 interval over targets of one build. A difference between two variants smaller than the spread is not the method's.
