@@ -39,12 +39,13 @@ def draw_module(image: np.ndarray, labels: np.ndarray, module: int, base: tuple[
 
 
 def chain(angles: list[float], base=(150.0, 60.0), mount_deg: float | None = None,
-          colours: list[tuple[int, int, int]] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """`mount_deg`: also draw the rig's mount, a 60 × 16 px grey box the first module hangs from, at that angle;
-    `colours`: one muscle colour per module (default: all brown)."""
+          colours: list[tuple[int, int, int]] | None = None,
+          mount_px: tuple[float, float] = (60.0, 16.0)) -> tuple[np.ndarray, np.ndarray]:
+    """`mount_deg`: also draw the rig's mount, a `mount_px` (width, height) grey box the first module hangs from,
+    at that angle; `colours`: one muscle colour per module (default: all brown)."""
     image, labels = np.full((H, W, 3), 150, np.uint8), np.zeros((H, W), np.uint8)
     if mount_deg is not None:
-        box = cv2.boxPoints(((base[0], base[1] - 8.0), (60.0, 16.0), mount_deg)).round().astype(np.int32)
+        box = cv2.boxPoints(((base[0], base[1] - mount_px[1] / 2), mount_px, mount_deg)).round().astype(np.int32)
         cv2.fillPoly(labels, [box], L.MOUNT)
         cv2.fillPoly(image, [box], (90, 90, 92))
     for m, a in enumerate(angles):
@@ -99,6 +100,18 @@ def test_module_one_follows_the_mount_when_the_camera_rolls():
     for c in range(3):  # 5-px-wide muscles: a pixel of base shift costs IoU
         assert iou(upright.masks[0, c], rolled.masks[0, c]) > 0.5 > 0.3 > iou(upright.masks[0, c], bare_masks[0, c])
         assert iou(upright.masks[1, c], rolled.masks[1, c]) > 0.7
+
+
+@pytest.mark.parametrize("mount_px, reads_roll", [((60.0, 33.0), True), ((40.0, 36.0), False)])
+def test_a_mount_about_twice_as_wide_as_tall_gives_the_roll(mount_px, reads_roll):
+    """The sim's mount with its dark front face reads about 2 : 1, under 2 : 1 when the module mask misses a
+    muscle (a rolled camera's miscount); a blob near square has no edge to read."""
+    image, labels = rotated(*chain([10.0, -10.0], mount_deg=0.0, mount_px=mount_px), 30.0)
+    _, angles = module_bases(gt_module_masks(labels), band_px=5.0, image=image)
+    if reads_roll:
+        assert math.degrees(angles[0]) == pytest.approx(-30.0, abs=1.5)
+    else:
+        assert angles[0] == 0.0
 
 
 def test_learned_perception_looks_at_a_rolled_camera_level(tmp_path, monkeypatch):

@@ -33,6 +33,9 @@ CANONICAL_SIZES = ("window_frac", "base_y", "band_frac", "keep_dilate_frac")
 # that did not move cuts exactly the training frames (the fit's own error on level mounts is far below it).
 MOUNT_MIN_ROLL_DEG = 2.0
 MOUNT_MAX_ROLL_DEG = 45.0  # beyond this the blob is not the mount's edge (a cable, a post): taken as level
+# long side / short side of the mount's blob for its edge to give a roll; the sim's mount, top and dark front face
+# together, reads about 2 : 1 (97 × 42–49 px), and a learned mask that misses a muscle lets the front face in
+MOUNT_MIN_ELONGATION = 1.5
 
 
 @dataclass(frozen=True)
@@ -145,7 +148,7 @@ def mount_roll(image: np.ndarray, top_mask: np.ndarray, top_band: np.ndarray, re
     corners = cv2.boxPoints(cv2.minAreaRect(np.stack([xs, ys], 1).astype(np.float32)))
     sides = [corners[1] - corners[0], corners[2] - corners[1]]
     long_side, short_side = sorted(sides, key=lambda v: -float(np.hypot(*v)))
-    if np.hypot(*long_side) < 2 * np.hypot(*short_side):  # not clearly elongated: no edge to read a roll from
+    if np.hypot(*long_side) < MOUNT_MIN_ELONGATION * np.hypot(*short_side):  # no edge to read a roll from
         return None
     angle = math.atan2(float(long_side[1]), float(long_side[0]))
     return (angle + math.pi / 2) % math.pi - math.pi / 2
