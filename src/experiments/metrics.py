@@ -49,10 +49,16 @@ def shape_errors_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tuple[
     return float(d.mean()), float(d[-1])
 
 
+def plane_and_depth(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image-plane and depth lengths of displacements `d` (..., 3): the front camera looks along world +y."""
+    d = np.asarray(d, float)
+    return np.hypot(d[..., 0], d[..., 2]), np.abs(d[..., 1])
+
+
 def tip_error_split_mm(target_backbone: np.ndarray, backbone: np.ndarray) -> tuple[float, float]:
-    """(image-plane, depth) parts of the tip error in mm: the camera looks along world +y."""
-    d = np.asarray(backbone[-1], float) - np.asarray(target_backbone[-1], float)
-    return float(np.hypot(d[0], d[2])), float(abs(d[1]))
+    """(image-plane, depth) parts of the tip error in mm."""
+    plane, depth = plane_and_depth(np.asarray(backbone[-1], float) - np.asarray(target_backbone[-1], float))
+    return float(plane), float(depth)
 
 
 def module_end_errors_split_mm(target_backbone: np.ndarray, backbone: np.ndarray,
@@ -64,8 +70,8 @@ def module_end_errors_split_mm(target_backbone: np.ndarray, backbone: np.ndarray
     if t.shape != b.shape or (len(b) - 1) % n_modules:
         raise ValueError(f"backbones of shape {t.shape} and {b.shape} do not split into {n_modules} modules")
     per_module = (len(b) - 1) // n_modules
-    d = b[per_module::per_module] - t[per_module::per_module]
-    return np.hypot(d[:, 0], d[:, 2]).round(2).tolist(), np.abs(d[:, 1]).round(2).tolist()
+    plane, depth = plane_and_depth(b[per_module::per_module] - t[per_module::per_module])
+    return plane.round(2).tolist(), depth.round(2).tolist()
 
 
 def module_volt_errors(final_volts: str, target_volts: str) -> list[float] | None:
