@@ -225,7 +225,7 @@ def test_a_failed_run_is_recorded_and_the_experiment_goes_on(tiny_models, tmp_pa
     with pytest.raises(ExperimentError, match="1 of 2 runs failed"):
         run_experiment(cfg, rig_factory=factory, raise_on_failure=True)
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert m["runs_finished"] == 1 and len(m["failed_runs"]) == 1
+    assert m["runs_finished"] == 1 and len(m["failed_runs"]) == 1 and m["steps_skipped"] == 1
     assert "max_skipped_steps = 2" in m["failed_runs"][0]["error"]
     assert m["results"]["paper"]["2"]["runs"] == 1
     failed = json.loads((tmp_path / "out" / "runs" / "paper_n2_rightward_t0" / "summary.json").read_text())

@@ -69,6 +69,8 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
         "noise_floor_mse": noise,
         "runs_planned": planned, "runs_finished": sum(s["status"] == "finished" for s in summaries),
         "failed_runs": [{"run": s["run"], "error": s["error"]} for s in summaries if s["status"] != "finished"],
+        # steps held on a module-count mismatch, in every run (a finished run may have held a step or two)
+        "steps_skipped": sum(s["skipped_steps"] for s in summaries),
         "probe_captures": {s["series"]: s["probe_captures"] for s in summaries if s["probe_captures"]},
         "compute_ms_mean_by_n": {n: round(float(np.mean(v)), 1) for n, v in sorted(compute.items())},
         "wall_s": round(wall_s, 1),
