@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -98,6 +99,7 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     for heading in ("Structural", "Repeatability", "Augmentation ablation", "Visual perturbations", "Payload",
                     "Mask loss", "Baseline"):
         assert f"## {heading}" in text
+    assert re.search(r"runs finished, \d+ steps held on a module miscount", text)
     structural = json.loads((smoke_suite["experiments"] / "structural" / "metrics.json").read_text())["results"]
     for by_n in structural.values():
         for n, r in by_n.items():  # every module's end point, split by view axis

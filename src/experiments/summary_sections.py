@@ -58,7 +58,7 @@ def experiment_section(title: str, exp: dict | None, body: Body, figures: Path, 
         return [*lines, "*Not run.*", ""]
     m = exp["metrics"]
     lines.append(f"`reports/experiments/{exp['name']}/`: {m['runs_finished']}/{m['runs_planned']} runs finished, "
-                 f"{m['wall_s']:.0f} s.")
+                 f"{m['steps_skipped']} steps held on a module miscount, {m['wall_s']:.0f} s.")
     if m["failed_runs"]:
         lines.append(f"**{len(m['failed_runs'])} runs failed:** " +
                      "; ".join(f"`{f['run']}`: {f['error']}" for f in m["failed_runs"][:8]))
