@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from src.control.backtrack import StepBacktrack, silhouette_discrepancy
 from src.control.law import control_update
 from src.control.perception import FramePerception
 from src.control.servo import SecantServo, patch_features
@@ -41,6 +42,8 @@ class StepResult:
     v_hat: np.ndarray | None = None
     found: np.ndarray | None = None  # (N, 3) channels the perception formed
     filled: np.ndarray | None = None  # (N, 3) channels the reconstructor filled in
+    discrepancy: float | None = None  # how far the robot's outline lies from the target's (a judging controller)
+    taken_back: bool = False  # the image was worse than the best seen, so this command restarts from there
     timing_ms: dict = field(default_factory=dict)
 
 
@@ -100,7 +103,8 @@ class WholeBodyController(VisualController):
     def __init__(self, perception: FramePerception, predictor: VoltageEstimator, *, filler: MaskFiller | None = None,
                  gain: float | None = None, v_max: float | None = None, drop_channel: int | None = None,
                  target_in_current_base: bool = False, null_step_weight: float = 0.0,
-                 gain_decay_steps: float | None = None, servo: SecantServo | None = None, name: str = "") -> None:
+                 gain_decay_steps: float | None = None, servo: SecantServo | None = None,
+                 backtrack: StepBacktrack | None = None, name: str = "") -> None:
         v_max = predictor.v_max if v_max is None else float(v_max)
         if abs(v_max - predictor.v_max) > 1e-9:
             raise ValueError(f"controller {name!r}: trained for V_max = {predictor.v_max} V, the rig's v_max is "
@@ -144,6 +148,9 @@ class WholeBodyController(VisualController):
             raise ValueError(f"controller {name!r}: gain_decay_steps = {gain_decay_steps} must be > 0 (or null)")
         self.steps_taken = 0  # since the target was set
         self.servo = servo  # a closed-loop correction of the network's step (src/control/servo.py), or None
+        if servo is not None and backtrack is not None:
+            raise ValueError(f"controller {name!r}: servo and backtrack both correct the network's step; choose one")
+        self.backtrack = backtrack  # step acceptance on the mask discrepancy (src/control/backtrack.py), or None
 
     def _on_target(self, obs: Observation) -> None:
         masks = obs.masks
@@ -156,6 +163,8 @@ class WholeBodyController(VisualController):
         self.steps_taken = 0
         if self.servo is not None:
             self.servo.reset()
+        if self.backtrack is not None:
+            self.backtrack.reset()
 
     def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
         volts = np.asarray(volts, float)
@@ -184,21 +193,31 @@ class WholeBodyController(VisualController):
         if self.target_in_current_base:
             target = target.copy()
             target[:, :3] = rebase_target(target[:, :3], self.target.matrices, obs.matrices, self.frame.base_y)
-        if self.null_step_weight > 0.0:
-            v_hat = self._step_minus_null_step(masks, target, volts)
-        else:
-            v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
         gain = self.gain if self.gain_decay_steps is None else \
             self.gain / (1.0 + self.steps_taken / self.gain_decay_steps)
         self.steps_taken += 1
-        new = control_update(volts, v_hat, gain, self.v_max)
+        discrepancy = None if self.backtrack is None else \
+            silhouette_discrepancy(obs.module_masks, self.target.module_masks)
+        taken_back = self.backtrack is not None and self.backtrack.worse(discrepancy)
+        if taken_back:  # the last step made the image worse: no reading of it, restart from the best state
+            v_hat, new = self.backtrack.best.v_hat, self.backtrack.take_back()
+        else:
+            if self.null_step_weight > 0.0:
+                v_hat = self._step_minus_null_step(masks, target, volts)
+            else:
+                v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
+            if self.backtrack is not None:
+                new = self.backtrack.accept(discrepancy, volts, v_hat, gain)
+            else:
+                new = control_update(volts, v_hat, gain, self.v_max)
         if self.servo is not None:
             scale = image_px_per_patch_px(obs)
             new = self.servo.step(patch_features(masks, scale), patch_features(target, scale), volts, new)
         predict_ms = _ms(t0)
         timing = {"perception_ms": perception_ms, "reconstruct_ms": reconstruct_ms, "predict_ms": predict_ms,
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
-        return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled, timing_ms=timing)
+        return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled,
+                          discrepancy=discrepancy, taken_back=taken_back, timing_ms=timing)
 
     def _step_minus_null_step(self, masks: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
         """v̂ = v + step toward the target − w · step toward the current masks themselves (one batch of 2N).

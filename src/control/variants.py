@@ -1,7 +1,8 @@
 """Controller variants are configuration (conf/controller/*.yaml): this turns one into a controller.
 
     kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain;
-                    servo: a closed-loop correction of its step, src/control/servo.py)
+                    servo: a closed-loop correction of its step, src/control/servo.py;
+                    backtrack: a step that made the masks worse taken back, src/control/backtrack.py)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
 Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
@@ -14,6 +15,7 @@ import inspect
 from pathlib import Path
 
 from src.config import load_perception_chain
+from src.control.backtrack import StepBacktrack
 from src.control.controller import VisualController, WholeBodyController
 from src.control.ibvs import BroydenIBVS
 from src.control.perception import FramePerception
@@ -25,7 +27,7 @@ from src.perception.frames import FrameConfig
 
 KEYS = {
     "learned": {"kind", "checkpoint", "perception", "reconstruct", "reconstructor", "gain", "target_in_current_base",
-                "null_step_weight", "gain_decay_steps", "servo"},
+                "null_step_weight", "gain_decay_steps", "servo", "backtrack"},
     "ibvs": {"kind", "perception", "gain", "probe_v", "damping", "max_step_v"},
 }
 REQUIRED = {"learned": {"kind", "checkpoint", "perception", "reconstruct"}, "ibvs": KEYS["ibvs"]}
@@ -92,6 +94,15 @@ def _servo(name: str, settings: dict | None, v_max: float) -> SecantServo | None
     return SecantServo(v_max, name=name, **{k: float(v) for k, v in settings.items()})
 
 
+def _backtrack(name: str, settings: dict | None, v_max: float) -> StepBacktrack | None:
+    if settings is None:
+        return None
+    keys = set(inspect.signature(StepBacktrack).parameters) - {"v_max"}
+    if not isinstance(settings, dict) or set(settings) - keys:
+        raise ValueError(f"controller {name!r}: backtrack must be a mapping of {sorted(keys)}, got {settings!r}")
+    return StepBacktrack(v_max, **{k: float(v) for k, v in settings.items()})
+
+
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
            drop_channel: int | None, chain: dict, cache: dict) -> VisualController:
     if kind == "learned":
@@ -109,7 +120,8 @@ def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perc
                                    target_in_current_base=bool(variant.get("target_in_current_base", False)),
                                    null_step_weight=float(variant.get("null_step_weight") or 0.0),
                                    gain_decay_steps=variant.get("gain_decay_steps"),
-                                   servo=_servo(name, variant.get("servo"), v_max), name=name)
+                                   servo=_servo(name, variant.get("servo"), v_max),
+                                   backtrack=_backtrack(name, variant.get("backtrack"), v_max), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
     patch = PatchConfig.from_dict(chain["patches"])  # used by the oracle only

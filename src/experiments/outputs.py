@@ -31,8 +31,8 @@ from src.rig.base import Frame
 
 STEP_FIELDS = ["run", "series", "variant", "condition", "n_modules", "posture", "trial", "step", "skipped",
                "n_detected", "mse", "nmse", "noise_floor_mse", "backbone_error_mm", "tip_error_mm",
-               "tip_error_plane_mm", "tip_error_depth_mm", "iou_mean",
-               "iou_modules", "channels_found", "channels_filled", "volts", "v_hat", "perception_ms",
+               "tip_error_plane_mm", "tip_error_depth_mm", "iou_mean", "iou_modules", "channels_found",
+               "channels_filled", "discrepancy", "taken_back", "volts", "v_hat", "perception_ms",
                "reconstruct_ms", "predict_ms", "compute_ms", "rig_ms"]
 # metrics.json last: a reset cut short still leaves the folder known as a run's
 OWNED = ("config.yaml", "targets", "steps.csv", "runs", "curves", "figures", "metrics.json")

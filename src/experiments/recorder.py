@@ -60,6 +60,8 @@ class RunRecorder:
             "iou_modules": _fmt(ious),
             "channels_found": "" if res is None or res.found is None else int(res.found.sum()),
             "channels_filled": "" if res is None or res.filled is None else int(res.filled.sum()),
+            "discrepancy": "" if res is None else _num(res.discrepancy),
+            "taken_back": "" if res is None else int(res.taken_back),
             "volts": _fmt(rec.volts), "v_hat": _fmt(res.v_hat if res is not None else None),
             **{k: timing.get(k, "") for k in ("perception_ms", "reconstruct_ms", "predict_ms", "compute_ms")},
             "rig_ms": rec.rig_ms,

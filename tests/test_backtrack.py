@@ -1,0 +1,99 @@
+"""Step acceptance: a step whose image lies farther from the target's masks is taken back, the next one half as far."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from src.control import build_controller
+from src.control.backtrack import StepBacktrack, silhouette_discrepancy
+from src.experiments.runner import run_experiment
+from src.rig.sim import SimRig
+from tests.test_experiments_support import experiment_config, write_constant_controller
+
+pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
+
+V_MAX = 5.0
+
+
+def test_the_discrepancy_is_one_minus_the_iou_of_the_robots_outline():
+    a = np.zeros((2, 4, 4), bool)
+    assert silhouette_discrepancy(a, a) == 0.0  # both empty
+    a[0, :2] = True  # module 1: 8 px
+    b = np.zeros_like(a)
+    b[0, 1:3] = True  # 8 px, 4 shared
+    assert silhouette_discrepancy(a, a) == 0.0
+    assert silhouette_discrepancy(a, b) == pytest.approx(8 / 12)
+    b[1, :3] = True  # module 2 covering module 1's rows: the outline counts a pixel once, whatever module has it
+    assert silhouette_discrepancy(a, b) == pytest.approx(4 / 12)
+    with pytest.raises(ValueError, match="4x4 px, the target image 4x3"):
+        silhouette_discrepancy(a, b[:, :, :3])
+
+
+def test_a_worse_image_restarts_from_the_best_state_half_as_far_each_time():
+    bt = StepBacktrack(V_MAX, warmup_steps=0, tolerance=0.02, shrink=0.5)
+    v0, v_hat = np.zeros((1, 3)), np.full((1, 3), 4.0)
+    np.testing.assert_allclose(bt.accept(0.5, v0, v_hat, gain=0.5), 2.0)  # the network's step: 0 + 0.5 · 4
+    assert not bt.worse(0.505)  # within the tolerance
+    assert bt.worse(0.6)
+    np.testing.assert_allclose(bt.take_back(), 1.0)  # from 0, a quarter of the way: half the step before
+    np.testing.assert_allclose(bt.take_back(), 0.5)  # and again
+    assert bt.taken_back == 2
+    np.testing.assert_allclose(bt.accept(0.3, np.full((1, 3), 0.5), v_hat, gain=0.5), 0.5 + 0.125 * 3.5)
+    bt.reset()
+    assert bt.best is None and bt.scale == 1.0 and not bt.worse(10.0)
+
+
+def test_the_warmup_steps_are_never_judged():
+    bt = StepBacktrack(V_MAX, warmup_steps=2)
+    v, v_hat = np.zeros((1, 3)), np.full((1, 3), 4.0)
+    for discrepancy in (0.5, 0.9):  # the start, then a first step that bent the wrong way: both the network's
+        assert not bt.worse(discrepancy)
+        v = bt.accept(discrepancy, v, v_hat, gain=0.5)
+    assert bt.best is None
+    v = bt.accept(0.4, v, v_hat, gain=0.5)  # the first judged state
+    assert bt.best.discrepancy == 0.4 and bt.worse(0.45) and not bt.worse(0.3)
+
+
+@pytest.mark.parametrize("key, value", [("warmup_steps", -1), ("warmup_steps", 1.5), ("tolerance", -0.1),
+                                        ("shrink", 0.0), ("shrink", 1.0)])
+def test_a_setting_out_of_range_is_refused_by_name(key, value):
+    with pytest.raises(ValueError, match=f"backtrack: {key}"):
+        StepBacktrack(V_MAX, **{key: value})
+
+
+def test_the_controller_takes_back_a_step_that_moved_the_masks_away(tmp_path, clean_cfg):
+    with SimRig(clean_cfg, 1) as rig:
+        target, rest, away = rig.step([[0, 2, 4]]), rig.step([[0, 0, 0]]), rig.step([[4, 2, 0]])
+    write_constant_controller(tmp_path / "c.pt", 4.0, gain=0.5)
+    variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
+               "backtrack": {"warmup_steps": 0, "tolerance": 0.02, "shrink": 0.5}}
+    ctl = build_controller("ours_backtrack", variant, models_dir=tmp_path, v_max=V_MAX)
+    ctl.set_target(target, 1)
+    first = ctl.step(rest, np.zeros((1, 3)))
+    assert not first.taken_back and first.discrepancy > 0
+    np.testing.assert_allclose(first.volts, 2.0, atol=1e-5)
+    back = ctl.step(away, first.volts)  # the leftward bend lies farther from a rightward target than the rest
+    assert back.taken_back and back.discrepancy > first.discrepancy
+    np.testing.assert_allclose(back.volts, 1.0, atol=1e-5)  # from the rest, half the step
+    again = ctl.step(target, back.volts)  # at the target: the best state, a step from there
+    assert not again.taken_back and again.discrepancy < first.discrepancy
+    with pytest.raises(ValueError, match="servo and backtrack"):
+        build_controller("both", {**variant, "servo": {}}, models_dir=tmp_path, v_max=V_MAX)
+    with pytest.raises(ValueError, match="backtrack must be a mapping"):
+        build_controller("bad", {**variant, "backtrack": {"gain": 1.0}}, models_dir=tmp_path, v_max=V_MAX)
+
+
+def test_ours_backtrack_runs_an_experiment_on_the_sim(tiny_models, tmp_path):
+    """The variant composes from conf/controller/ours_backtrack.yaml, each step's discrepancy is in steps.csv,
+    and every command stays within [0, V_max]."""
+    cfg = experiment_config("structural", tiny_models, tmp_path / "out",
+                            "+controller@exp.variants.ours_backtrack=ours_backtrack",
+                            "only_variants=[ours_backtrack]", "exp.module_counts=[2]", "steps=5")
+    metrics = run_experiment(cfg, raise_on_failure=True)
+    assert metrics["runs_finished"] == 1 and metrics["variants"] == ["ours_backtrack"]
+    rows = list(csv.DictReader((tmp_path / "out" / "steps.csv").open()))
+    assert len(rows) == 6 and rows[0]["discrepancy"] == "" and rows[0]["taken_back"] == ""
+    assert all(0.0 <= float(r["discrepancy"]) <= 1.0 and r["taken_back"] in {"0", "1"} for r in rows[1:])
+    volts = [np.array(r["volts"].split(";"), float) for r in rows]
+    assert all(((v >= 0) & (v <= float(cfg["rig"]["v_max"]))).all() for v in volts)
