@@ -33,6 +33,7 @@ BEGIN, END = "<!-- headline:begin -->", "<!-- headline:end -->"
 HEADLINE_ROWS = (
     ("`ours`", "structural", "ours"),
     ("`ours_2view`", "structural", "ours_2view"),
+    ("`ours_backtrack`", "structural", "ours_backtrack"),
     ("`paper`", "structural", "paper"),
     ("`paper_noaug`", "ablation", "paper_noaug"),
     ("IBVS + Broyden baseline", "baseline", "ibvs_broyden"),

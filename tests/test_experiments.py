@@ -191,7 +191,7 @@ def test_user_target_image(tiny_models, tmp_path, clean_cfg):
     cfg = experiment_config("structural", tiny_models, tmp_path / "out", f"target.image={tmp_path / 'target.png'}",
                             f"target.labels={tmp_path / 'target_labels.png'}")
     m = run_experiment(cfg)
-    assert set(m["results"]["paper"]) == {"3"} and m["runs_finished"] == 2  # ours and paper
+    assert set(m["results"]["paper"]) == {"3"} and m["runs_finished"] == 3  # ours, ours_backtrack and paper
     assert [f["run"].split("_n")[0] for f in m["failed_runs"]] == ["ours_2view"]  # a file has no side view
     assert "side view" in m["failed_runs"][0]["error"]
     assert m["results"]["paper"]["3"]["final_tip_error_mm_mean"] is None  # no ground truth for a file target
@@ -455,7 +455,8 @@ def test_a_one_camera_rig_leaves_the_two_view_variant_out_unless_it_is_named(tin
     factory = lambda cfg, n: RecordingSim(clean_cfg, n)  # noqa: E731 (the robot on the frame)
     cfg = experiment_config("structural", tiny_models, tmp_path / "out", "rig=hardware")
     m = run_experiment(cfg, rig_factory=factory)
-    assert m["variants"] == ["ours", "paper"] and m["runs_finished"] == 2 and "ours_2view" in caplog.text
+    assert m["variants"] == ["ours", "ours_backtrack", "paper"] and m["runs_finished"] == 3
+    assert "ours_2view" in caplog.text
     named = experiment_config("structural", tiny_models, tmp_path / "named", "rig=hardware",
                               "only_variants=[ours,ours_2view]")
     with pytest.raises(ValueError, match="needs a second camera; rig=hardware has none"):

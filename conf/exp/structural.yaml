@@ -3,6 +3,7 @@
 defaults:
   - /controller@variants.ours: ours
   - /controller@variants.ours_2view: ours_2view
+  - /controller@variants.ours_backtrack: ours_backtrack
   - /controller@variants.paper: paper
   - _base
   - _self_
