@@ -6,6 +6,7 @@ test_mlflow*.py. CI has no models/, so everything a test needs is built here, in
 
 from __future__ import annotations
 
+import csv
 import os
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from src.config import ROOT, load_params, load_perception_chain, with_profile
 from src.core import labels as L
 from src.core.labels import MUSCLES
 from src.experiments.config import compose_config, experiment_names
+from src.experiments.runner import run_experiment
 from src.learning.models import Reconstructor, build_predictor, save_checkpoint
 from src.rig.sim import SimRig
 
@@ -109,6 +111,20 @@ def tiny_overrides(exp: str, models: Path, out: Path, *extra: str) -> list[str]:
 
 def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
     return compose_config(tiny_overrides(exp, models, out, *extra))
+
+
+def run_extra_variant(variant: str, models: Path, out: Path, steps: int = 5) -> list[dict]:
+    """A conf/controller variant run alone on the structural N = 2 target, checked to finish with every command
+    within [0, V_max]: its steps.csv rows."""
+    cfg = experiment_config("structural", models, out, f"+controller@exp.variants.{variant}={variant}",
+                            f"only_variants=[{variant}]", "exp.module_counts=[2]", f"steps={steps}")
+    metrics = run_experiment(cfg, raise_on_failure=True)
+    assert metrics["runs_finished"] == 1 and metrics["variants"] == [variant]
+    rows = list(csv.DictReader((out / "steps.csv").open()))
+    assert len(rows) == steps + 1  # the start, then each step
+    volts = [np.array(r["volts"].split(";"), float) for r in rows]
+    assert all(((v >= 0) & (v <= float(cfg["rig"]["v_max"]))).all() for v in volts)
+    return rows
 
 
 def smoke_params(path: Path, models: Path, **evaluate) -> Path:

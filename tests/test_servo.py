@@ -1,14 +1,11 @@
 """The secant servo: from the network's own steps it learns what each module's voltages do to its masks, and
 then corrects the network where the image can judge it."""
 
-import csv
-
 import numpy as np
 import pytest
 
 from src.control.servo import SecantServo, fit_sensitivity, patch_features
-from src.experiments.runner import run_experiment
-from tests.test_experiments_support import experiment_config
+from tests.test_experiments_support import run_extra_variant
 
 pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
 
@@ -78,16 +75,7 @@ def test_a_setting_out_of_range_is_refused_by_name(key, value):
 
 
 def test_ours_servo_runs_an_experiment_on_the_sim(tiny_models, tmp_path):
-    """The variant composes from conf/controller/ours_servo.yaml, its network steps come first, then the servo's,
-    and every command stays within [0, V_max]."""
-    cfg = experiment_config("structural", tiny_models, tmp_path / "out",
-                            "+controller@exp.variants.ours_servo=ours_servo",
-                            "only_variants=[ours_servo]", "exp.module_counts=[2]", "steps=5")
-    metrics = run_experiment(cfg, raise_on_failure=True)
-    assert metrics["runs_finished"] == 1 and metrics["variants"] == ["ours_servo"]
-    rows = list(csv.DictReader((tmp_path / "out" / "steps.csv").open()))
-    v_max = float(cfg["rig"]["v_max"])
-    volts = [np.array(r["volts"].split(";"), float) for r in rows]
-    assert len(volts) == 6  # the start, then 5 steps
-    assert all(((v >= 0) & (v <= v_max)).all() for v in volts)
-    assert np.count_nonzero(volts[1]) >= 2  # the first step: ours' command, one muscle per module nudged
+    """The variant composes from conf/controller/ours_servo.yaml, its network steps come first, then the servo's."""
+    rows = run_extra_variant("ours_servo", tiny_models, tmp_path / "out")
+    first = np.array(rows[1]["volts"].split(";"), float)
+    assert np.count_nonzero(first) >= 2  # the first step: ours' command, one muscle per module nudged
