@@ -1,4 +1,4 @@
-"""Step acceptance: a step whose image lies farther from the target's masks is taken back, the next one half as far."""
+"""Step acceptance: a step that moved the robot's outline away from the target's is taken back."""
 
 import numpy as np
 import pytest
@@ -59,7 +59,7 @@ def test_a_setting_out_of_range_is_refused_by_name(key, value):
         StepBacktrack(V_MAX, **{key: value})
 
 
-def test_the_controller_takes_back_a_step_that_moved_the_masks_away(tmp_path, clean_cfg):
+def test_the_controller_takes_back_a_step_that_moved_the_outline_away(tmp_path, clean_cfg):
     with SimRig(clean_cfg, 1) as rig:
         target, rest, away = rig.step([[0, 2, 4]]), rig.step([[0, 0, 0]]), rig.step([[4, 2, 0]])
     write_constant_controller(tmp_path / "c.pt", 4.0, gain=0.5)
