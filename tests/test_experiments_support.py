@@ -114,10 +114,12 @@ def experiment_config(exp: str, models: Path, out: Path, *extra: str) -> dict:
 
 
 def run_extra_variant(variant: str, models: Path, out: Path, steps: int = 5) -> list[dict]:
-    """A conf/controller variant run alone on the structural N = 2 target, checked to finish with every command
-    within [0, V_max]: its steps.csv rows."""
-    cfg = experiment_config("structural", models, out, f"+controller@exp.variants.{variant}={variant}",
-                            f"only_variants=[{variant}]", "exp.module_counts=[2]", f"steps={steps}")
+    """A conf/controller variant (listed in the structural experiment or not) run alone on the structural N = 2
+    target, checked to finish with every command within [0, V_max]: its steps.csv rows."""
+    listed = variant in compose_config(["exp=structural"])["exp"]["variants"]
+    extra = [] if listed else [f"+controller@exp.variants.{variant}={variant}"]
+    cfg = experiment_config("structural", models, out, *extra, f"only_variants=[{variant}]", "exp.module_counts=[2]",
+                            f"steps={steps}")
     metrics = run_experiment(cfg, raise_on_failure=True)
     assert metrics["runs_finished"] == 1 and metrics["variants"] == [variant]
     rows = list(csv.DictReader((out / "steps.csv").open()))

@@ -3,9 +3,5 @@
 # half as far along the step that left it. No extra capture, no model.
 defaults:
   - ours
+  - backtrack: outline
   - _self_
-
-backtrack:
-  warmup_steps: 2          # the first two steps are the network's, unjudged (the first one may bend the wrong way)
-  tolerance: 0.02          # worse: more than 2 % above the best state's discrepancy (1 − IoU of the outlines)
-  shrink: 0.5              # each taken-back step half as long as the one before

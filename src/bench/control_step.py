@@ -4,7 +4,8 @@ One step of the paper's controller on a sim image: perception (module segmenter,
 segmenter on every patch in one batch) + reconstruction + one batched voltage-predictor pass + the
 update. `latency_ms` is the worst case: one channel of every module missing, so the reconstructor runs
 for all N; `latency_ms_no_missing_channel` skips it. `latency_ms_ours` is the same worst case for
-`ours` (canonical frames: plate fits and rotated patches), when its checkpoint is there. Median over
+`ours` (canonical frames: plate fits and rotated patches), when its checkpoint is there, and
+`latency_ms_ours_backtrack` for `ours_backtrack` (the same step judged by its outline). Median over
 repeated steps after a warm-up. The trained segmenters are required; a controller or reconstructor
 checkpoint that is not there yet is replaced by the same architecture with random weights (same
 compute), and the report says so.
@@ -20,6 +21,7 @@ import torch
 
 from src.bench import write_report
 from src.config import ROOT, load_params, load_perception_chain, load_rig_config
+from src.control.backtrack import StepBacktrack
 from src.control.controller import WholeBodyController
 from src.control.perception import FramePerception
 from src.control.variants import learned_perception_choices
@@ -104,7 +106,8 @@ def main(repeats: int = 5) -> None:
     latency_ours, ours_src = _ours_latency(choices, cfg, postures, repeats)
     write_report("control_step", {
         "latency_ms": latency, "target_ms_n5": 500, "latency_ms_no_missing_channel": plain_latency,
-        "latency_ms_ours": latency_ours, "controller_ours": ours_src,
+        "latency_ms_ours": latency_ours and latency_ours["ours"], "controller_ours": ours_src,
+        "latency_ms_ours_backtrack": latency_ours and latency_ours["ours_backtrack"],
         "parts_ms": parts, "images": images, "threads": torch.get_num_threads(),
         "device": str(perception.learned.device),
         "controller": predictor_src, "reconstructor": filler_src, "repeats": repeats,
@@ -113,7 +116,7 @@ def main(repeats: int = 5) -> None:
 
 
 def _ours_latency(choices: dict, cfg: dict, postures: dict, repeats: int) -> tuple[dict | None, str]:
-    """Worst-case step latency of `ours` by N (None without its checkpoints)."""
+    """Worst-case step latency by N of `ours` and of `ours_backtrack` (None without their checkpoints)."""
     path, filler_path = MODELS / "controller_ours.pt", MODELS / "reconstructor_ours.pt"
     if not (path.is_file() and filler_path.is_file()):
         return None, "models/controller_ours.pt or reconstructor_ours.pt not there yet"
@@ -121,16 +124,21 @@ def _ours_latency(choices: dict, cfg: dict, postures: dict, repeats: int) -> tup
     perception = FramePerception("learned", module_ckpt=MODELS / "module_segmenter.pt",
                                  actuator_ckpt=MODELS / "actuator_segmenter.pt",
                                  frame=FrameConfig.from_dict(predictor.meta["frame"]), **choices)
-    ctl = WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench-ours")
-    out = {}
+    judging = compose_config(["exp=structural"])["exp"]["variants"]["ours_backtrack"]["backtrack"]
+    controllers = {"ours": WholeBodyController(perception, predictor, filler=filler, drop_channel=0, name="bench-ours"),
+                   "ours_backtrack": WholeBodyController(perception, predictor, filler=filler, drop_channel=0,
+                                                         backtrack=StepBacktrack(cfg["v_max"], **judging),
+                                                         name="bench-ours_backtrack")}
+    out = {key: {} for key in controllers}
     for n in range(1, 6):
         pair = _pair(perception, cfg, postures, n)
-        if pair is None:
-            out[str(n)] = None
-            continue
-        (_, target), (_, current) = pair
-        runs = _timed_steps(ctl, target, current, n, repeats)
-        out[str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
+        for key, ctl in controllers.items():
+            if pair is None:
+                out[key][str(n)] = None
+                continue
+            (_, target), (_, current) = pair
+            runs = _timed_steps(ctl, target, current, n, repeats)
+            out[key][str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
     return out, str(path.relative_to(ROOT))
 
 

@@ -1,16 +1,16 @@
 """Step acceptance on what the controller itself sees: a step that moved the robot away from the target is taken back.
 
-In a chain the learned step passes closer to the target than where it settles: over the structural targets the
-best step of a run is on average step 4–5 of 8, and its error is a fifth to a quarter below the final one. The
+In a chain the learned step often passes closer to the target than where it settles: a run's best step lies
+below its final one (each run's `nmse_curve` in `reports/experiments/structural/runs/*/summary.json`). The
 controller cannot see the metric, but it sees a proxy of it: how far the robot's outline in the image lies from
-the target's (`silhouette_discrepancy`). Its patch masks are no such proxy: each module is read alone in its own
-frame, and a step that bends a chain most of the way to the target can leave every patch farther from its target.
+the target's (`silhouette_discrepancy`; a two-view controller averages both views'). Its patch masks are no such
+proxy: each module is read alone in its own frame, and a step that bends a chain most of the way to the target
+can leave every patch farther from its target.
 So every step is judged by the image it produced. A step that did not raise the discrepancy is accepted, and the
 next one is the network's, from there. A step that raised it is taken back: the next command restarts from the
 best state seen, along the step that left it, `shrink` times as far, and every later step keeps the smaller
 scale. This is a backtracking line search along the network's direction; it needs no extra capture and no model,
-and at worst it ends near the best state the run has seen.
-"""
+and at worst it ends near the best state the run has seen."""
 
 from __future__ import annotations
 

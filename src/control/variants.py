@@ -2,7 +2,8 @@
 
     kind: learned   the paper's WholeBodyController (checkpoint, perception, reconstruct, reconstructor, gain;
                     servo: a closed-loop correction of its step, src/control/servo.py;
-                    backtrack: a step that made the masks worse taken back, src/control/backtrack.py)
+                    backtrack: a step that moved the robot's outline away from the target's taken back,
+                    src/control/backtrack.py)
     kind: ibvs      the baseline BroydenIBVS (perception, gain, probe_v, damping, max_step_v)
 
 Checkpoint names are relative to `models_dir`, where the segmenters and the reconstructor live too
@@ -85,22 +86,14 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
         raise FileNotFoundError(f"controller {name!r}: {e}") from e
 
 
-def _servo(name: str, settings: dict | None, v_max: float) -> SecantServo | None:
+def _settings(variant_name: str, key: str, cls: type, settings: dict | None, v_max: float, **fixed):
+    """`cls(v_max, **fixed, **settings)` from a variant's `key` mapping of numbers (None when it has none)."""
     if settings is None:
         return None
-    keys = set(inspect.signature(SecantServo).parameters) - {"v_max", "name"}
+    keys = set(inspect.signature(cls).parameters) - {"v_max", *fixed}
     if not isinstance(settings, dict) or set(settings) - keys:
-        raise ValueError(f"controller {name!r}: servo must be a mapping of {sorted(keys)}, got {settings!r}")
-    return SecantServo(v_max, name=name, **{k: float(v) for k, v in settings.items()})
-
-
-def _backtrack(name: str, settings: dict | None, v_max: float) -> StepBacktrack | None:
-    if settings is None:
-        return None
-    keys = set(inspect.signature(StepBacktrack).parameters) - {"v_max"}
-    if not isinstance(settings, dict) or set(settings) - keys:
-        raise ValueError(f"controller {name!r}: backtrack must be a mapping of {sorted(keys)}, got {settings!r}")
-    return StepBacktrack(v_max, **{k: float(v) for k, v in settings.items()})
+        raise ValueError(f"controller {variant_name!r}: {key} must be a mapping of {sorted(keys)}, got {settings!r}")
+    return cls(v_max, **fixed, **{k: float(v) for k, v in settings.items()})
 
 
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
@@ -120,8 +113,9 @@ def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perc
                                    target_in_current_base=bool(variant.get("target_in_current_base", False)),
                                    null_step_weight=float(variant.get("null_step_weight") or 0.0),
                                    gain_decay_steps=variant.get("gain_decay_steps"),
-                                   servo=_servo(name, variant.get("servo"), v_max),
-                                   backtrack=_backtrack(name, variant.get("backtrack"), v_max), name=name)
+                                   servo=_settings(name, "servo", SecantServo, variant.get("servo"), v_max, name=name),
+                                   backtrack=_settings(name, "backtrack", StepBacktrack, variant.get("backtrack"),
+                                                       v_max), name=name)
     if drop_channel is not None:
         raise ValueError(f"controller {name!r}: mask_drop applies to learned controllers only")
     patch = PatchConfig.from_dict(chain["patches"])  # used by the oracle only
