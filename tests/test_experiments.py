@@ -81,7 +81,8 @@ def test_conditions_change_the_scene_and_masks_can_be_dropped(smoke_suite):
     mask = list(csv.DictReader((smoke_suite["experiments"] / "mask_loss" / "steps.csv").open()))
     filled = {r["variant"]: int(r["channels_filled"]) for r in mask if r["step"] == "1"}
     assert filled == {"with_reconstruction": 2, "without_reconstruction": 0,  # one channel per module, N = 2
-                      "ours_with_reconstruction": 2, "ours_without_reconstruction": 0}
+                      "ours_with_reconstruction": 2, "ours_without_reconstruction": 0,
+                      "ours_backtrack_with_reconstruction": 2}
     base = json.loads((smoke_suite["experiments"] / "baseline" / "metrics.json").read_text())
     assert base["probe_captures"] == {"ibvs_broyden": 6}
 
@@ -108,6 +109,7 @@ def test_summary_puts_every_figure_beside_the_papers(smoke_suite, tmp_path):
     assert "module end error mm, image plane / depth" in text
     assert "*Not run.*" not in text
     assert "## Ours against the paper's method" in text and "Per-module breakdown" in text
+    assert re.search(r"\| lighting \(N = 2\): NMSE and tip error ≤ 1\.5× nominal, paired \| \d\.\d\d vs", text)  # goals
     assert "Final normalized MSE by target posture" in text
     assert "Final normalized MSE per trial: ours: " in text and "; paper: " in text  # per series, not mixed
     assert "| series | N | twisted | rightward |" in text  # columns in the config's order

@@ -7,6 +7,7 @@ import pytest
 
 from src.experiments import metrics as M
 from src.experiments.config import compose_config
+from src.experiments.summary_goals import goal_rows
 from src.experiments.summary_sections import structural_variants
 from src.experiments.summary_tables import paired_table, posture_table
 from src.experiments.targets import random_targets
@@ -112,3 +113,32 @@ def test_a_further_structural_variant_is_shown_and_compared_with_what_it_extends
     assert ("ours_servo", "ours") in pairs and ("ours_2view_servo", "ours_2view") in pairs
     assert ("ours_servo", "paper") in pairs and ("ours", "paper") in pairs
     assert structural_variants({"ours": {}, "paper": {}}) == (["ours", "paper"], [("ours", "paper")])
+
+
+def test_the_chain_control_goals_judge_each_variant_by_its_interval_and_say_what_did_not_run():
+    def res(mean: float, ci: list[float], tip: float = 40.0, tip_ci: tuple = (35.0, 44.0)) -> dict:
+        return {"final_nmse_mean": mean, "final_nmse_ci95": ci, "final_nmse_std": 0.01,
+                "final_tip_error_mm_mean": tip, "final_tip_error_mm_ci95": list(tip_ci)}
+    structural = {"metrics": {"results": {
+        "ours": {"1": res(0.04, [0.03, 0.045]), "5": res(0.30, [0.27, 0.33], 60.0, (50.0, 70.0))},
+        "ours_backtrack": {"1": res(0.05, [0.04, 0.06]), "5": res(0.26, [0.22, 0.30])}}}, "runs": []}
+    # lighting: ours 1.2× its nominal on every target (met by the 1.5× rule); ours_backtrack 2× (missed)
+    targets = ("twisted", "forward", "random_00")
+    runs = [dict(run(s, p, f), condition=c) for p in targets for s, c, f in (
+        ("ours", "nominal", 0.2), ("ours:lighting", "lighting", 0.24),
+        ("ours_backtrack", "nominal", 0.2), ("ours_backtrack:lighting", "lighting", 0.4))]
+    perturbation = {"metrics": {"results": {s: {"5": res(0.2, [0.19, 0.21])} for s in
+                                            ("ours", "ours:lighting", "ours_backtrack", "ours_backtrack:lighting")}},
+                    "runs": runs}
+    rows = goal_rows({"structural": structural, "perturbation": perturbation})
+    assert rows[0] == "| target | `ours` | `ours_backtrack` | `ours_2view` |"
+    n1 = next(r for r in rows if r.startswith("| structural N = 1 "))
+    assert n1.split(" | ")[1:] == ["0.04 [0.03, 0.04]: **met**", "0.05 [0.04, 0.06]: within noise", "not run |"]
+    n5 = next(r for r in rows if r.startswith("| structural N = 5 final NMSE"))
+    assert "0.30 [0.27, 0.33]: **missed**" in n5 and "0.26 [0.22, 0.30]: within noise" in n5
+    tip = next(r for r in rows if "tip error" in r and r.startswith("| structural"))
+    assert "60.0 [50.0, 70.0] mm (≤ 45, front view): **missed**" in tip
+    lighting = next(r for r in rows if r.startswith("| lighting"))
+    assert lighting.split(" | ")[1].endswith("**met**") and lighting.split(" | ")[2].endswith("**missed**")
+    assert next(r for r in rows if r.startswith("| obstacle")).endswith("| not run | not run | not run |")
+    assert next(r for r in rows if r.startswith("| repeatability")).endswith("| not run | not run | not run |")

@@ -5,6 +5,7 @@ defaults:
   - /controller@variants.with_reconstruction: paper
   - /controller@variants.ours_without_reconstruction: ours
   - /controller@variants.ours_with_reconstruction: ours
+  - /controller@variants.ours_backtrack_with_reconstruction: ours_backtrack
   - _base
   - _self_
 
@@ -17,3 +18,4 @@ variants:
   with_reconstruction: {reconstruct: true}
   ours_without_reconstruction: {reconstruct: false}
   ours_with_reconstruction: {reconstruct: true}
+  ours_backtrack_with_reconstruction: {reconstruct: true}

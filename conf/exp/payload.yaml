@@ -2,6 +2,7 @@
 # targets captured without it; `nominal` is the reference.
 defaults:
   - /controller@variants.ours: ours
+  - /controller@variants.ours_backtrack: ours_backtrack
   - /controller@variants.ours_2view: ours_2view   # does the side view read the sag the front view hardly shows?
   - /controller@variants.paper: paper
   - _base

@@ -4,6 +4,7 @@
 # scene.feedback_affine is applied to the camera image in software there.
 defaults:
   - /controller@variants.ours: ours
+  - /controller@variants.ours_backtrack: ours_backtrack
   - /controller@variants.paper: paper
   - _base
   - _self_

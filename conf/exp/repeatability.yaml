@@ -2,6 +2,7 @@
 # Trials share the target image and differ in the sensor-noise stream.
 defaults:
   - /controller@variants.ours: ours
+  - /controller@variants.ours_backtrack: ours_backtrack
   - /controller@variants.paper: paper
   - _base
   - _self_

@@ -72,7 +72,6 @@ class FramePerception:
         obs = self._observe_front(frame, n_modules)
         if self.uses_side:
             side = self._side_module_masks(frame, obs.n_modules)
-            obs.side_module_masks = side
             obs.side_masks = silhouettes(side, self.side_frame, self.patch.size, frame.views["side"])
         return obs
 

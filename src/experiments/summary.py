@@ -2,8 +2,9 @@
 
 Reads what the evaluate stages wrote (reports/experiments/<exp>/metrics.json and runs/*/summary.json)
 and, when present, the capture summary and training reports for the timing rows. Each verdict states
-its criterion; "not run" and "no finished runs" are said as such. The sections live in summary_sections,
-the data and tables they share in summary_data, summary_tables and summary_figures.
+its criterion; "not run" and "no finished runs" are said as such. The sections live in summary_sections
+(the chain-control targets in summary_goals), the data and tables they share in summary_data, summary_tables
+and summary_figures.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from src.data.atomic import write_text
 from src.experiments.summary_data import load_experiment, load_timings, paired_finals, paired_tip_errors
+from src.experiments.summary_goals import goals_section
 from src.experiments.summary_sections import SECTIONS, experiment_section, intro_section, ours_section, paper_section
 from src.experiments.summary_tables import perception_phrase, posture_table
 
@@ -30,7 +32,7 @@ def build_summary(exp_root: Path, out_md: Path, figures: Path, capture_summary: 
         write_text(out_md, "\n".join(lines) + "\n")
         return "\n".join(lines)
     lines += [*intro_section(ran), *paper_section(exps, load_timings(capture_summary, learning_dir)),
-              *ours_section(exps)]
+              *ours_section(exps), *goals_section(exps)]
     figures.mkdir(parents=True, exist_ok=True)
     for title, name, body in SECTIONS:
         lines += experiment_section(title, exps[name], body, figures, out_md.parent)

@@ -118,7 +118,7 @@ def repeatability(exp: dict, figures: Path, md_dir: Path) -> list[str]:
             finals.setdefault(r["series"], []).append(r["final_nmse"])
     listed = "; ".join(f"{s}: {', '.join(fmt(v, 3) for v in vs)}" for s, vs in finals.items()) or "–"
     return [figure_link(fig, md_dir, "repeatability curves"), "", f"Final normalized MSE per trial: {listed}.", "",
-            *per_n_table(exp, [OURS, PAPER])]
+            *per_n_table(exp, exp["metrics"]["variants"])]
 
 
 def ablation(exp: dict, figures: Path, md_dir: Path) -> list[str]:
@@ -135,7 +135,7 @@ def perturbation(exp: dict, figures: Path, md_dir: Path) -> list[str]:
         if curves else None
     grid = overlay_figure(figures / "perturbation_overlays.png", exp,
                           [(c, lambda r, c=c: r["condition"] == c) for c in conds])
-    series = [v if c == "nominal" else f"{v}:{c}" for v in (OURS, PAPER) for c in conds]
+    series = [v if c == "nominal" else f"{v}:{c}" for v in exp["metrics"]["variants"] for c in conds]
     return [figure_link(fig, md_dir, "perturbation curves"), "",
             *per_n_table(exp, series, scene_change=True), "",
             "Targets are captured in the nominal scene and given to the controller as they are. The "
@@ -155,7 +155,7 @@ def payload(exp: dict, figures: Path, md_dir: Path) -> list[str]:
     grid = overlay_figure(figures / "payload_overlays.png", exp,
                           [(c, lambda r, c=c: r["condition"] == c) for c in exp["metrics"]["conditions"]])
     return [figure_link(fig, md_dir, "payload curves"), "",
-            *per_n_table(exp, [s for v in (OURS, OURS_2VIEW, PAPER) for s in (v, f"{v}:payload")],
+            *per_n_table(exp, [s for v in exp["metrics"]["variants"] for s in (v, f"{v}:payload")],
                          condition_floor=True), "",
             figure_link(grid, md_dir, "payload overlays")]
 

@@ -44,7 +44,6 @@ class Observation:
     found: np.ndarray  # (N, 3) bool, False where a channel could not be formed
     module_masks: np.ndarray | None = None  # (N, H, W) bool instance masks in the image (canonical frames)
     side_masks: np.ndarray | None = None  # (M, 1, S, S) the side view's module silhouettes (two-view variant)
-    side_module_masks: np.ndarray | None = None  # (M, H, W) bool the side view's module masks in its image
     frame: str = "box"  # the frame patches and masks are in: box | canonical
     matrices: np.ndarray | None = None  # (N, 2, 3) image -> patch affines (canonical frames)
 
