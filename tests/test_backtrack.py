@@ -6,7 +6,7 @@ import pytest
 from src.control import build_controller
 from src.control.backtrack import StepBacktrack, silhouette_discrepancy
 from src.rig.sim import SimRig
-from tests.test_experiments_support import run_extra_variant, write_constant_controller, write_random_controller
+from tests.test_experiments_support import run_extra_variant, write_constant_controller
 
 pytest_plugins = ["tests.test_experiments_support"]  # tiny_models
 
@@ -87,24 +87,3 @@ def test_ours_backtrack_runs_an_experiment_on_the_sim(tiny_models, tmp_path):
     assert rows[0]["discrepancy"] == "" and rows[0]["taken_back"] == ""
     assert all(0.0 <= float(r["discrepancy"]) <= 1.0 and r["taken_back"] in {"0", "1"} for r in rows[1:])
 
-
-def test_a_two_view_controller_judges_both_outlines(tiny_models, tmp_path):
-    """`ours_2view_backtrack` composes from its config; its discrepancy is the mean of the front and side views'."""
-    rows = run_extra_variant("ours_2view_backtrack", tiny_models, tmp_path / "out")
-    assert all(0.0 <= float(r["discrepancy"]) <= 1.0 for r in rows[1:])
-
-
-def test_the_two_view_discrepancy_is_the_mean_of_both_views(tmp_path, clean_cfg):
-    side_cfg = {**clean_cfg, "camera": {**clean_cfg["camera"], "side_view": True}}
-    with SimRig(side_cfg, 1) as rig:
-        target, away = rig.step([[0, 2, 4]]), rig.step([[4, 0, 0]])
-    write_random_controller(tmp_path / "c.pt", "ours_2view", seed=0)
-    variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
-               "backtrack": {}}
-    ctl = build_controller("ours_2view_backtrack", variant, models_dir=tmp_path, v_max=V_MAX)
-    ctl.set_target(target, 1)
-    obs = ctl.perception.observe(away, 1)
-    front = silhouette_discrepancy(obs.module_masks, ctl.target.module_masks)
-    side = silhouette_discrepancy(obs.side_module_masks, ctl.target.side_module_masks)
-    assert front > 0 and side > 0 and side != front  # a sideways bend: both views see it, each its own way
-    assert ctl.step(away, np.zeros((1, 3))).discrepancy == pytest.approx((front + side) / 2)

@@ -3,9 +3,8 @@
 In a chain the learned step often passes closer to the target than where it settles: a run's best step lies
 below its final one (each run's `nmse_curve` in `reports/experiments/structural/runs/*/summary.json`). The
 controller cannot see the metric, but it sees a proxy of it: how far the robot's outline in the image lies from
-the target's (`silhouette_discrepancy`; a two-view controller averages both views'). Its patch masks are no such
-proxy: each module is read alone in its own frame, and a step that bends a chain most of the way to the target
-can leave every patch farther from its target.
+the target's (`silhouette_discrepancy`). Its patch masks are no such proxy: each module is read alone in its own
+frame, and a step that bends a chain most of the way to the target can leave every patch farther from its target.
 So every step is judged by the image it produced. A step that did not raise the discrepancy is accepted, and the
 next one is the network's, from there. A step that raised it is taken back: the next command restarts from the
 best state seen, along the step that left it, `shrink` times as far, and every later step keeps the smaller

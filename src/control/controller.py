@@ -196,7 +196,8 @@ class WholeBodyController(VisualController):
         gain = self.gain if self.gain_decay_steps is None else \
             self.gain / (1.0 + self.steps_taken / self.gain_decay_steps)
         self.steps_taken += 1
-        discrepancy = None if self.backtrack is None else self._discrepancy(obs)
+        discrepancy = None if self.backtrack is None else \
+            silhouette_discrepancy(obs.module_masks, self.target.module_masks)
         taken_back = self.backtrack is not None and self.backtrack.worse(discrepancy)
         if taken_back:  # the previous step made the image worse: no reading of it, restart from the best state
             v_hat, new = self.backtrack.best.v_hat, self.backtrack.take_back()
@@ -217,14 +218,6 @@ class WholeBodyController(VisualController):
                   "compute_ms": round(perception_ms + reconstruct_ms + predict_ms, 2)}
         return StepResult(new, n_detected=obs.n_modules, v_hat=v_hat, found=found, filled=filled,
                           discrepancy=discrepancy, taken_back=taken_back, timing_ms=timing)
-
-    def _discrepancy(self, obs: Observation) -> float:
-        """How far the robot's outline lies from the target's: the front view's, and with two views the mean of
-        both (the side view shows the bend in depth that the front view hides)."""
-        front = silhouette_discrepancy(obs.module_masks, self.target.module_masks)
-        if not self.two_views:
-            return front
-        return 0.5 * (front + silhouette_discrepancy(obs.side_module_masks, self.target.side_module_masks))
 
     def _step_minus_null_step(self, masks: np.ndarray, target: np.ndarray, volts: np.ndarray) -> np.ndarray:
         """v̂ = v + step toward the target − w · step toward the current masks themselves (one batch of 2N).

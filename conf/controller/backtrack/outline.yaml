@@ -1,5 +1,5 @@
-# The step judge a learned variant can take (src/control/backtrack.py): the robot's outline against the target's,
-# the front view's, averaged with the side view's when the variant reads both.
+# The step judge a learned variant can take (src/control/backtrack.py): the robot's outline in the front view
+# against the target's.
 warmup_steps: 2          # the first two steps are the network's, unjudged (the first one may bend the wrong way)
 tolerance: 0.02          # worse: more than 2 % above the best state's discrepancy (1 − IoU of the outlines)
 shrink: 0.5              # each taken-back step half as long as the one before
