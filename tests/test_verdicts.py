@@ -137,7 +137,7 @@ def test_the_chain_control_goals_judge_each_variant_by_its_interval_and_say_what
     n5 = next(r for r in rows if r.startswith("| structural N = 5 final NMSE"))
     assert "0.30 [0.27, 0.33]: **missed**" in n5 and "0.26 [0.22, 0.30]: within noise" in n5
     tip = next(r for r in rows if "tip error" in r and r.startswith("| structural"))
-    assert "60.0 [50.0, 70.0] mm (≤ 45, front view): **missed**" in tip
+    assert "60.0 [50.0, 70.0] mm (≤ 45): **missed**" in tip and "40.0 [35.0, 44.0] mm (≤ 45): **met**" in tip
     lighting = next(r for r in rows if r.startswith("| lighting"))
     assert lighting.split(" | ")[1].endswith("**met**") and lighting.split(" | ")[2].endswith("**missed**")
     assert next(r for r in rows if r.startswith("| obstacle")).endswith("| not run | not run | not run |")

@@ -7,7 +7,7 @@ an experiment does not). Every criterion is one constant below, read by both the
 from __future__ import annotations
 
 from src.experiments.metrics import combined_verdict, interval_verdict
-from src.experiments.summary_data import OURS, OURS_2VIEW, PERTURBATIONS, result, top
+from src.experiments.summary_data import OURS, OURS_2VIEW, PERTURBATIONS, paired_finals, paired_tip_errors, result, top
 from src.experiments.summary_tables import fmt, interval_word, margin, margin_word, pm, verdict, with_interval
 
 VARIANTS = (OURS, "ours_backtrack", OURS_2VIEW)  # the chain controllers, in the order of the columns
@@ -36,7 +36,7 @@ def _tip_row(st: dict | None) -> str:
     cells = []
     for v in VARIANTS:
         r, goal = result(st, v, 5), TIP_MM_MAX[views(v)]
-        cells.append(_cell(with_interval(r, "final_tip_error_mm", 1) + f" mm (≤ {goal:g}, {views(v)})",
+        cells.append(_cell(with_interval(r, "final_tip_error_mm", 1) + f" mm (≤ {goal:g})",
                            interval_verdict((r or {}).get("final_tip_error_mm_ci95"), goal)) if r else "not run")
     limits = " / ".join(f"{mm:g} mm ({v})" for v, mm in TIP_MM_MAX.items())
     return f"| structural N = 5 final tip error [95 %] ≤ {limits} | " + " | ".join(cells) + " |"
@@ -56,16 +56,16 @@ def _condition_row(exp: dict | None, cond: str) -> str:
     """Both the image metric and the tip error under `cond` within the factor of nominal, paired on targets."""
     cells = []
     for v in VARIANTS:
-        n, nominal = top(exp, v)
-        under = None if n is None else result(exp, f"{v}:{cond}", n)
-        if under is None:
+        n = top(exp, v)[0]
+        nmse = None if n is None else paired_finals(exp, f"{v}:{cond}", v).get(n)
+        tip = None if n is None else paired_tip_errors(exp, f"{v}:{cond}", v, n)
+        if nmse is None or tip is None:
             cells.append("not run")
             continue
         words = [interval_verdict(m["ci95"], 0.0) if m else None
                  for m in (margin(exp, f"{v}:{cond}", v, n, key, CONDITION_FACTOR)
                            for key in ("final_nmse", "final_tip_error_mm"))]
-        cells.append(f"{fmt(under['final_nmse_mean'])} vs {fmt(nominal['final_nmse_mean'])}, "
-                     f"{fmt(under['final_tip_error_mm_mean'], 0)} vs {fmt(nominal['final_tip_error_mm_mean'], 0)} mm: "
+        cells.append(f"{fmt(nmse[0])} vs {fmt(nmse[1])}, {tip[0]:.0f} vs {tip[1]:.0f} mm: "
                      f"{interval_word(combined_verdict(words))}")
     n = next((top(exp, v)[0] for v in VARIANTS if top(exp, v)[0] is not None), None)
     return (f"| {cond} (N = {n or '–'}): NMSE and tip error ≤ {CONDITION_FACTOR:g}× nominal, paired | " +
@@ -76,13 +76,12 @@ def _mask_loss_row(ml: dict | None, st: dict | None, n: int) -> str:
     cells = []
     for v in VARIANTS:
         series = f"{v}_with_reconstruction"
-        r, normal = result(ml, series, n), result(st, v, n)
-        if r is None or normal is None:
+        pair = paired_finals(ml, series, v, exp_b=st).get(n)
+        if pair is None:
             cells.append("not run")
             continue
         kept = margin(ml, series, v, n, scale_b=MASK_WITH_FACTOR, exp_b=st)
-        cells.append(f"{fmt(r['final_nmse_mean'])} vs {fmt(normal['final_nmse_mean'])} normal: "
-                     f"{margin_word(kept)}")
+        cells.append(f"{fmt(pair[0])} vs {fmt(pair[1])} normal: {margin_word(kept)}")
     return (f"| mask loss N = {n}, with reconstruction ≤ {MASK_WITH_FACTOR:g}× normal (structural), paired | " +
             " | ".join(cells) + " |")
 
