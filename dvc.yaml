@@ -609,6 +609,7 @@ stages:
       - src/experiments/summary.py
       - src/experiments/summary_data.py
       - src/experiments/summary_figures.py
+      - src/experiments/summary_goals.py
       - src/experiments/summary_ours_rows.py
       - src/experiments/summary_paper_rows.py
       - src/experiments/summary_sections.py
