@@ -112,11 +112,11 @@ def repeatability(exp: dict, figures: Path, md_dir: Path) -> list[str]:
     fig = plots.plot_curves(figures / "repeatability_nmse.png", curves, "Repeatability (mean ± std over trials)",
                             reference=PAPER_REPEAT_NMSE, reference_label=f"paper {PAPER_REPEAT_NMSE:g}") \
         if curves else None
-    finals: dict[str, list[float]] = {}
+    finals: dict[str, list[float]] = {v: [] for v in exp["metrics"]["variants"]}  # in the config's order
     for r in exp["runs"]:
         if r["status"] == "finished":
             finals.setdefault(r["series"], []).append(r["final_nmse"])
-    listed = "; ".join(f"{s}: {', '.join(fmt(v, 3) for v in vs)}" for s, vs in finals.items()) or "–"
+    listed = "; ".join(f"{s}: {', '.join(fmt(v, 3) for v in vs)}" for s, vs in finals.items() if vs) or "–"
     return [figure_link(fig, md_dir, "repeatability curves"), "", f"Final normalized MSE per trial: {listed}.", "",
             *per_n_table(exp, exp["metrics"]["variants"])]
 
