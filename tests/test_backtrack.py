@@ -86,4 +86,3 @@ def test_ours_backtrack_runs_an_experiment_on_the_sim(tiny_models, tmp_path):
     rows = run_extra_variant("ours_backtrack", tiny_models, tmp_path / "out")
     assert rows[0]["discrepancy"] == "" and rows[0]["taken_back"] == ""
     assert all(0.0 <= float(r["discrepancy"]) <= 1.0 and r["taken_back"] in {"0", "1"} for r in rows[1:])
-

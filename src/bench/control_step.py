@@ -133,12 +133,9 @@ def _ours_latency(choices: dict, cfg: dict, postures: dict, repeats: int) -> tup
     for n in range(1, 6):
         pair = _pair(perception, cfg, postures, n)
         for key, ctl in controllers.items():
-            if pair is None:
-                out[key][str(n)] = None
-                continue
-            (_, target), (_, current) = pair
-            runs = _timed_steps(ctl, target, current, n, repeats)
-            out[key][str(n)] = round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
+            runs = None if pair is None else _timed_steps(ctl, pair[0][1], pair[1][1], n, repeats)
+            out[key][str(n)] = None if runs is None else \
+                round(statistics.median(r.timing_ms["compute_ms"] for r in runs), 1)
     return out, str(path.relative_to(ROOT))
 
 

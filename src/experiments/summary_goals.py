@@ -1,25 +1,29 @@
 """The "Chain control at the goal" section: the chain-control targets, one column per learned variant.
 
 Each variant is judged on the structural targets and on the 5-module experiments that list it ("not run" where
-an experiment does not). Every criterion is one constant below, read by both the test and the printed text.
+an experiment does not). Every criterion is one constant, read by both the test and the printed text; those the
+"Ours against the paper's method" table judges too (repeatability, conditions, mask loss) are its constants.
 """
 
 from __future__ import annotations
 
 from src.experiments.metrics import combined_verdict, interval_verdict
 from src.experiments.summary_data import OURS, OURS_2VIEW, PERTURBATIONS, paired_finals, paired_tip_errors, result, top
+from src.experiments.summary_ours_rows import CONDITION_FACTOR, MASK_WITH_FACTOR, REPEAT_STD_MAX
 from src.experiments.summary_tables import fmt, interval_word, margin, margin_word, pm, verdict, with_interval
 
 VARIANTS = (OURS, "ours_backtrack", OURS_2VIEW)  # the chain controllers, in the order of the columns
 NMSE_GOALS = ((1, 0.05), (2, 0.15), (3, 0.15), (5, 0.25))  # (N, final normalized MSE at most)
 TIP_MM_MAX = {"front view": 45.0, "two views": 30.0}  # N = 5 final tip error at most, by the cameras read
-REPEAT_STD_MAX = 0.03  # repeatability (N = 5, twisted): std over trials at most
-CONDITION_FACTOR = 1.5  # under a condition, at most this times the nominal error (image metric and tip error)
-MASK_WITH_FACTOR = 1.5  # one channel lost, with reconstruction: at most this times the normal error
 
 
 def views(variant: str) -> str:
     return "two views" if variant.startswith(OURS_2VIEW) else "front view"
+
+
+def _largest_n(exp: dict | None) -> int | None:
+    """The largest N any of the variants ran in `exp` (the 5-module experiments' N, smaller on a smoke profile)."""
+    return max((n for n in (top(exp, v)[0] for v in VARIANTS) if n is not None), default=None)
 
 
 def _cell(value: str, word: str | None) -> str:
@@ -43,7 +47,7 @@ def _tip_row(st: dict | None) -> str:
 
 
 def _repeat_row(rep: dict | None) -> str:
-    n = next((top(rep, v)[0] for v in VARIANTS if top(rep, v)[0] is not None), None)
+    n = _largest_n(rep)
     cells = []
     for v in VARIANTS:
         _, r = top(rep, v)
@@ -67,7 +71,7 @@ def _condition_row(exp: dict | None, cond: str) -> str:
                            for key in ("final_nmse", "final_tip_error_mm"))]
         cells.append(f"{fmt(nmse[0])} vs {fmt(nmse[1])}, {tip[0]:.0f} vs {tip[1]:.0f} mm: "
                      f"{interval_word(combined_verdict(words))}")
-    n = next((top(exp, v)[0] for v in VARIANTS if top(exp, v)[0] is not None), None)
+    n = _largest_n(exp)
     return (f"| {cond} (N = {n or '–'}): NMSE and tip error ≤ {CONDITION_FACTOR:g}× nominal, paired | " +
             " | ".join(cells) + " |")
 
