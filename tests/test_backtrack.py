@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from src.control import build_controller
+from src.control import build_controller, run_episode
 from src.control.backtrack import StepBacktrack, silhouette_discrepancy
 from src.rig.sim import SimRig
 from tests.test_experiments_support import run_extra_variant, write_constant_controller
@@ -52,6 +52,25 @@ def test_the_warmup_steps_are_never_judged():
     assert bt.best.discrepancy == 0.4 and bt.worse(0.45) and not bt.worse(0.3)
 
 
+def test_end_at_best_returns_to_the_best_image_seen_warmup_included():
+    bt = StepBacktrack(V_MAX, warmup_steps=2, end_at_best=True)
+    v_hat = np.full((1, 3), 4.0)
+    seen = [(0.9, 0.0), (0.2, 1.0), (0.5, 2.0), (0.4, 3.0)]  # (discrepancy, volts): the start, the warm-up, judged
+    for discrepancy, v in seen:
+        bt.accept(discrepancy, np.full((1, 3), v), v_hat, gain=0.5)
+    assert bt.best.discrepancy == 0.4 and bt.best_seen[0] == 0.2  # the warm-up's dip is not a judged state
+    np.testing.assert_allclose(bt.take_back(last=True), 1.0)  # the last command: back to the dip's volts
+    np.testing.assert_allclose(bt.accept(0.1, np.full((1, 3), 3.5), v_hat, gain=0.5, last=True), 3.5)  # here
+    assert bt.taken_back == 0  # going back to the best image is no taken-back step
+    plain = StepBacktrack(V_MAX, warmup_steps=2)  # without it the last command is a step like any other
+    for discrepancy, v in seen:
+        last = plain.accept(discrepancy, np.full((1, 3), v), v_hat, gain=0.5, last=discrepancy == 0.4)
+    np.testing.assert_allclose(last, 3.0 + 0.5 * 1.0)
+    start_only = StepBacktrack(V_MAX, warmup_steps=0, end_at_best=True)
+    start_only.accept(0.5, np.zeros((1, 3)), v_hat, gain=0.5)
+    np.testing.assert_allclose(start_only.take_back(last=True), 0.0)  # only the start seen: back to it
+
+
 @pytest.mark.parametrize("key, value", [("warmup_steps", -1), ("warmup_steps", 1.5), ("tolerance", -0.1),
                                         ("shrink", 0.0), ("shrink", 1.0)])
 def test_a_setting_out_of_range_is_refused_by_name(key, value):
@@ -79,6 +98,23 @@ def test_the_controller_takes_back_a_step_that_moved_the_outline_away(tmp_path, 
         build_controller("both", {**variant, "servo": {}}, models_dir=tmp_path, v_max=V_MAX)
     with pytest.raises(ValueError, match="backtrack must be a mapping"):
         build_controller("bad", {**variant, "backtrack": {"gain": 1.0}}, models_dir=tmp_path, v_max=V_MAX)
+
+
+def test_the_run_ends_at_the_best_image_the_controller_saw(tmp_path, clean_cfg):
+    """run_episode marks the last command; with `end_at_best` it is the volts of the lowest discrepancy seen."""
+    with SimRig(clean_cfg, 1) as rig:
+        target = rig.step([[0, 2, 4]])
+    write_constant_controller(tmp_path / "c.pt", 4.0, gain=0.5)
+    variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
+               "backtrack": {"warmup_steps": 2, "tolerance": 0.02, "shrink": 0.5, "end_at_best": True}}
+    ctl = build_controller("ours_backtrack", variant, models_dir=tmp_path, v_max=V_MAX)
+    ctl.set_target(target, 1)
+    seen = []
+    with SimRig(clean_cfg, 1) as rig:
+        run_episode(rig, ctl, 4, on_step=seen.append)
+    steps = [r.result for r in seen[1:]]
+    best = min(range(1, 4), key=lambda t: steps[t].discrepancy)  # the images after the start: steps 1..3 saw them
+    np.testing.assert_allclose(steps[-1].volts, steps[best - 1].volts)  # the last command: the volts of that image
 
 
 def test_ours_backtrack_runs_an_experiment_on_the_sim(tiny_models, tmp_path):

@@ -93,8 +93,9 @@ class VisualController(ABC):
         return obs, None, perception_ms
 
     @abstractmethod
-    def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
-        """The next command for the robot showing `frame` under `volts` ((N, 3))."""
+    def step(self, frame: Frame, volts: np.ndarray, last: bool = False) -> StepResult:
+        """The next command for the robot showing `frame` under `volts` ((N, 3)); `last`: the run's final command,
+        after which the robot is only looked at."""
 
 
 class WholeBodyController(VisualController):
@@ -166,7 +167,7 @@ class WholeBodyController(VisualController):
         if self.backtrack is not None:
             self.backtrack.reset()
 
-    def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
+    def step(self, frame: Frame, volts: np.ndarray, last: bool = False) -> StepResult:
         volts = np.asarray(volts, float)
         obs, skipped, perception_ms = self._observe(frame, volts)
         if skipped is not None:
@@ -200,14 +201,14 @@ class WholeBodyController(VisualController):
             silhouette_discrepancy(obs.module_masks, self.target.module_masks)
         taken_back = self.backtrack is not None and self.backtrack.worse(discrepancy)
         if taken_back:  # the previous step made the image worse: no reading of it, restart from the best state
-            v_hat, new = self.backtrack.best.v_hat, self.backtrack.take_back()
+            v_hat, new = self.backtrack.best.v_hat, self.backtrack.take_back(last)
         else:
             if self.null_step_weight > 0.0:
                 v_hat = self._step_minus_null_step(masks, target, volts)
             else:
                 v_hat = self.predictor.estimate(masks, target, volts)  # all modules in one batch
             if self.backtrack is not None:
-                new = self.backtrack.accept(discrepancy, volts, v_hat, gain)
+                new = self.backtrack.accept(discrepancy, volts, v_hat, gain, last)
             else:
                 new = control_update(volts, v_hat, gain, self.v_max)
         if self.servo is not None:

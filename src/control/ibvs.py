@@ -73,7 +73,7 @@ class BroydenIBVS(VisualController):
         self.jacobian, self._previous = jac, (s0, v0)
         return v0.size
 
-    def step(self, frame: Frame, volts: np.ndarray) -> StepResult:
+    def step(self, frame: Frame, volts: np.ndarray, last: bool = False) -> StepResult:
         volts = np.asarray(volts, float)
         obs, skipped, perception_ms = self._observe(frame, volts)
         if skipped is not None:

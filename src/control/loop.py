@@ -56,7 +56,7 @@ def run_episode(rig: Rig, controller: VisualController, steps: int, *, initial_v
         probes = controller.prepare(rig, frame, volts)
         in_a_row = 0
         for t in range(1, steps + 1):
-            result = controller.step(frame, volts)
+            result = controller.step(frame, volts, last=t == steps)
             if result.skipped:
                 in_a_row += 1
                 log.warning("step %d skipped (%s); holding the voltages [%d/%d in a row]", t, result.reason,
