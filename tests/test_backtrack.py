@@ -52,8 +52,8 @@ def test_the_warmup_steps_are_never_judged():
     assert bt.best.discrepancy == 0.4 and bt.worse(0.45) and not bt.worse(0.3)
 
 
-def test_end_at_best_returns_to_the_best_image_seen_warmup_included():
-    bt = StepBacktrack(V_MAX, warmup_steps=2, end_at_best=True)
+def test_the_last_command_returns_to_the_best_image_seen_warmup_included():
+    bt = StepBacktrack(V_MAX, warmup_steps=2, end_at_best_below=0.5)
     v_hat = np.full((1, 3), 4.0)
     seen = [(0.9, 0.0), (0.2, 1.0), (0.5, 2.0), (0.4, 3.0)]  # (discrepancy, volts): the start, the warm-up, judged
     for discrepancy, v in seen:
@@ -62,17 +62,23 @@ def test_end_at_best_returns_to_the_best_image_seen_warmup_included():
     np.testing.assert_allclose(bt.take_back(last=True), 1.0)  # the last command: back to the dip's volts
     np.testing.assert_allclose(bt.accept(0.1, np.full((1, 3), 3.5), v_hat, gain=0.5, last=True), 3.5)  # here
     assert bt.taken_back == 0  # going back to the best image is no taken-back step
-    plain = StepBacktrack(V_MAX, warmup_steps=2)  # without it the last command is a step like any other
-    for discrepancy, v in seen:
-        last = plain.accept(discrepancy, np.full((1, 3), v), v_hat, gain=0.5, last=discrepancy == 0.4)
-    np.testing.assert_allclose(last, 3.0 + 0.5 * 1.0)
-    start_only = StepBacktrack(V_MAX, warmup_steps=0, end_at_best=True)
-    start_only.accept(0.5, np.zeros((1, 3)), v_hat, gain=0.5)
-    np.testing.assert_allclose(start_only.take_back(last=True), 0.0)  # only the start seen: back to it
+
+
+@pytest.mark.parametrize("end_at_best_below", [0.0, 0.2])
+def test_without_an_overlapping_best_image_the_last_step_is_the_networks(end_at_best_below):
+    """Off (0), or the best image's outline too far from the target's (a distorted view): a step like any other."""
+    bt = StepBacktrack(V_MAX, warmup_steps=2, end_at_best_below=end_at_best_below)
+    v_hat = np.full((1, 3), 4.0)
+    for discrepancy, v in [(0.9, 0.0), (0.8, 1.0), (0.85, 2.0)]:
+        last = bt.accept(discrepancy, np.full((1, 3), v), v_hat, gain=0.5, last=v == 2.0)
+    np.testing.assert_allclose(last, 2.0 + 0.5 * 2.0)
+    assert bt.worse(0.9)
+    np.testing.assert_allclose(bt.take_back(last=True), 2.0 + 0.25 * 2.0)  # from the best state, half as far
 
 
 @pytest.mark.parametrize("key, value", [("warmup_steps", -1), ("warmup_steps", 1.5), ("tolerance", -0.1),
-                                        ("shrink", 0.0), ("shrink", 1.0)])
+                                        ("shrink", 0.0), ("shrink", 1.0),
+                                        ("end_at_best_below", -0.1), ("end_at_best_below", 1.5)])
 def test_a_setting_out_of_range_is_refused_by_name(key, value):
     with pytest.raises(ValueError, match=f"backtrack: {key}"):
         StepBacktrack(V_MAX, **{key: value})
@@ -101,12 +107,12 @@ def test_the_controller_takes_back_a_step_that_moved_the_outline_away(tmp_path, 
 
 
 def test_the_run_ends_at_the_best_image_the_controller_saw(tmp_path, clean_cfg):
-    """run_episode marks the last command; with `end_at_best` it is the volts of the lowest discrepancy seen."""
+    """run_episode marks the last command, and the judge makes it the volts of the lowest discrepancy seen."""
     with SimRig(clean_cfg, 1) as rig:
         target = rig.step([[0, 2, 4]])
     write_constant_controller(tmp_path / "c.pt", 4.0, gain=0.5)
     variant = {"kind": "learned", "checkpoint": "c.pt", "perception": "oracle", "reconstruct": False,
-               "backtrack": {"warmup_steps": 2, "tolerance": 0.02, "shrink": 0.5, "end_at_best": True}}
+               "backtrack": {"warmup_steps": 2, "tolerance": 0.02, "shrink": 0.5, "end_at_best_below": 1.0}}
     ctl = build_controller("ours_backtrack", variant, models_dir=tmp_path, v_max=V_MAX)
     ctl.set_target(target, 1)
     seen = []

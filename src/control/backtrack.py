@@ -9,9 +9,11 @@ So every step is judged by the image it produced. A step that did not raise the 
 next one is the network's, from there. A step that raised it is taken back: the next command restarts from the
 best state seen, along the step that left it, `shrink` times as far, and every later step keeps the smaller
 scale. This is a backtracking line search along the network's direction; it needs no extra capture and no model.
-With `end_at_best` the run's last command returns to the volts of the best image seen since the first step
+With `end_at_best_below` the run's last command returns to the volts of the best image seen since the first step
 (the unjudged warm-up steps included, where a chain often passes nearest its target and leaves it again), so a
-run ends at the best state it has seen instead of on an unjudged step."""
+run ends at the best state it has seen instead of on an unjudged step; but only when that image's outline
+overlaps the target's: under a distorted view (the feedback affine) every outline lies far from the target's and
+the lowest is no better a state than any other."""
 
 from __future__ import annotations
 
@@ -48,19 +50,22 @@ class StepBacktrack:
     through a worse outline on its way (a twist bends the wrong way first); judged, it would be taken back and
     the run would crawl from the start. `tolerance`: a step counts as worse when it raises the discrepancy by
     more than this fraction of the best (the sensor noise of one capture moves it by a fraction of a percent).
-    `shrink`: the scale a taken-back step is shortened by, each time. `end_at_best`: the last command goes back to
-    the best image's volts."""
+    `shrink`: the scale a taken-back step is shortened by, each time. `end_at_best_below`: the last command goes
+    back to the best image's volts when its discrepancy is below this (0: never)."""
 
     def __init__(self, v_max: float, warmup_steps: float = 2, tolerance: float = 0.02, shrink: float = 0.5,
-                 end_at_best: bool = False) -> None:
+                 end_at_best_below: float = 0.0) -> None:
         if not warmup_steps >= 0 or warmup_steps != int(warmup_steps):
             raise ValueError(f"backtrack: warmup_steps = {warmup_steps} must be a whole number >= 0")
         if not tolerance >= 0.0:
             raise ValueError(f"backtrack: tolerance = {tolerance} must be >= 0")
         if not 0.0 < shrink < 1.0:
             raise ValueError(f"backtrack: shrink = {shrink} must be in (0, 1)")
+        if not 0.0 <= end_at_best_below <= 1.0:
+            raise ValueError(f"backtrack: end_at_best_below = {end_at_best_below} must be in [0, 1]")
         self.v_max, self.warmup_steps = float(v_max), int(warmup_steps)
-        self.tolerance, self.shrink, self.end_at_best = float(tolerance), float(shrink), bool(end_at_best)
+        self.tolerance, self.shrink = float(tolerance), float(shrink)
+        self.end_at_best_below = float(end_at_best_below)
         self.reset()
 
     def reset(self) -> None:
@@ -76,9 +81,9 @@ class StepBacktrack:
 
     def take_back(self, last: bool = False) -> np.ndarray:
         """The command after a worse step: from the best state, along its step, `shrink` times as far as before
-        (or, as the last command with `end_at_best`, the best image's volts)."""
-        if last and self.end_at_best:
-            return self._best_seen_volts()
+        (or, as the last command, the best image's volts when it counts)."""
+        if last and self._ends_at_best():
+            return self.best_seen[1].copy()
         self.scale *= self.shrink
         self.taken_back += 1
         best = self.best
@@ -87,19 +92,17 @@ class StepBacktrack:
     def accept(self, discrepancy: float, volts: np.ndarray, v_hat: np.ndarray, gain: float,
                last: bool = False) -> np.ndarray:
         """The command after an accepted step: the network's from here, at the current scale; this state is the
-        best now (once the warm-up steps are done). As the last command with `end_at_best`: the best image's volts,
-        this one's included."""
+        best now (once the warm-up steps are done). As the last command: the best image's volts when it counts, this
+        one's included."""
         # a taken-back image is never the lowest: it lies above the best judged state, which lies at or above this
         if self.accepted >= 1 and (self.best_seen is None or discrepancy < self.best_seen[0]):
             self.best_seen = (float(discrepancy), np.array(volts, float))
         self.accepted += 1
         if self.accepted > self.warmup_steps:
             self.best = _Best(float(discrepancy), np.array(volts, float), np.array(v_hat, float), float(gain))
-        if last and self.end_at_best:
-            return self._best_seen_volts()
+        if last and self._ends_at_best():
+            return self.best_seen[1].copy()
         return control_update(volts, v_hat, gain * self.scale, self.v_max)
 
-    def _best_seen_volts(self) -> np.ndarray:
-        if self.best_seen is not None:
-            return self.best_seen[1].copy()
-        return self.best.volts.copy()  # only the start has been judged (no warm-up): stay there
+    def _ends_at_best(self) -> bool:
+        return self.best_seen is not None and self.best_seen[0] < self.end_at_best_below

@@ -87,14 +87,13 @@ def build_controller(name: str, variant: dict, *, models_dir: str | Path, v_max:
 
 
 def _settings(variant_name: str, key: str, cls: type, settings: dict | None, v_max: float, **fixed):
-    """`cls(v_max, **fixed, **settings)` from a variant's `key` mapping of numbers and switches (None when it has
-    none)."""
+    """`cls(v_max, **fixed, **settings)` from a variant's `key` mapping of numbers (None when it has none)."""
     if settings is None:
         return None
     keys = set(inspect.signature(cls).parameters) - {"v_max", *fixed}
     if not isinstance(settings, dict) or set(settings) - keys:
         raise ValueError(f"controller {variant_name!r}: {key} must be a mapping of {sorted(keys)}, got {settings!r}")
-    return cls(v_max, **fixed, **{k: v if isinstance(v, bool) else float(v) for k, v in settings.items()})
+    return cls(v_max, **fixed, **{k: float(v) for k, v in settings.items()})
 
 
 def _build(name: str, kind: str, variant: dict, models: Path, v_max: float, perception_kind: str,
