@@ -233,6 +233,22 @@ def test_run_steps_sets_the_rate_before_each_step_and_checkpoints_all_but_the_la
     assert seen == [(i, 2 * i, i / 10) for i in range(1, 6)] and saved == [3]
 
 
+def test_voltage_predictor_runs_channels_last_with_the_plain_layouts_output():
+    torch.manual_seed(0)
+    model = VoltagePredictor(9, (8, 8, 8), 8, 0.0, input_size=16, kernel=5).eval()
+    assert model.encoder[0].weight.is_contiguous(memory_format=torch.channels_last)
+    x = (torch.rand(3, 9, 48, 48) > 0.5).float()
+    with torch.no_grad():
+        fast = model(x)
+        model.to(memory_format=torch.contiguous_format)  # the same layers in the plain layout, step by step
+        h = torch.nn.functional.adaptive_avg_pool2d(x, 16)
+        for layer in model.encoder:
+            h = layer(h)
+        assert h.is_contiguous()
+        plain = model.head(h)
+    torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
+
+
 def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):
     torch.manual_seed(0)
     model = VoltagePredictor(9, (8, 8, 8), 8, 0.0)
