@@ -153,8 +153,14 @@ def test_segmenter_train_evaluate_predict_round_trip(tiny_coco, tmp_path):
     assert set(metrics) >= {"segm_AP", "segm_AP50", "bbox_AP50"} and metrics["images"] == 2
     from src.data.atomic import read_png
 
-    det = predict(model, [read_png(tiny_coco / "poses" / "pose_n2_000.png")])[0]
+    image = read_png(tiny_coco / "poses" / "pose_n2_000.png")
+    det = predict(model, [image])[0]
     assert det["masks"].shape[1:] == (640, 480) and len(det["boxes"]) == len(det["scores"])
+    # loaded channels-last for speed; the detections are the plain layout's
+    assert model.backbone.body.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    plain = predict(model.to(memory_format=torch.contiguous_format), [image])[0]
+    assert len(plain["scores"]) == len(det["scores"])
+    np.testing.assert_allclose(np.sort(plain["scores"]), np.sort(det["scores"]), atol=1e-4)
 
 
 def test_segmenter_training_resumes_from_its_checkpoint(tiny_coco, tmp_path):

@@ -125,7 +125,8 @@ def save_segmenter(path: str | Path, model: MaskRCNN, cfg: dict, extra: dict[str
 
 
 def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tuple[MaskRCNN, dict]:
-    """The model in eval mode and its config; `weights_only=True`, so a checkpoint cannot run code."""
+    """The model in eval mode, its convolution weights channels-last, and its config; `weights_only=True`, so a
+    checkpoint cannot run code."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: segmenter checkpoint not found (run `dvc repro` to train it)")
@@ -139,7 +140,10 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
         model.load_state_dict(ckpt["state_dict"])
         return model
 
-    return fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval(), ckpt["config"]
+    model = fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval()
+    # NHWC weights let oneDNN skip a layout conversion per convolution: N = 5 perception takes ≈ 14 % less on a
+    # CPU, the same detections (src/bench/perception.py)
+    return model.to(memory_format=torch.channels_last), ckpt["config"]
 
 
 def default_device() -> torch.device:
