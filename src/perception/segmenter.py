@@ -141,8 +141,8 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
         return model
 
     model = fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval()
-    # NHWC weights let oneDNN skip a layout conversion per convolution: N = 5 perception takes ≈ 14 % less on a
-    # CPU, the same detections (src/bench/perception.py)
+    # NHWC weights let oneDNN skip a layout conversion per convolution: faster perception on a CPU, the same
+    # detections (src/bench/perception.py measures it)
     return model.to(memory_format=torch.channels_last), ckpt["config"]
 
 
