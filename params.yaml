@@ -76,6 +76,7 @@ module_segmenter: &module_segmenter
   batch_size: 2
   lr: 0.001
   checkpoint_every: 50
+  precision: bf16          # bf16 autocast where the hardware has it (else fp32; src/core/training.py)
   seed: 0
 
 module_segmenter_side:     # the same segmenter for the side camera (ours_2view), on its pose captures
@@ -107,6 +108,7 @@ actuator_segmenter:
   batch_size: 4
   lr: 0.001
   checkpoint_every: 50
+  precision: bf16
   seed: 0
 
 mask_dataset:              # grid images -> (L/C/R mask, voltage) pairs
@@ -168,6 +170,7 @@ controller_paper: &controller_paper   # the paper's voltage predictor, trained o
   warmup: 50
   weight_decay: 0.0
   smooth_l1_beta: 0.1      # in units of V_max (0.5 V)
+  precision: bf16          # bf16 autocast where the hardware has it (else fp32; src/core/training.py)
   eval_every: 100
   val_fraction: 0.1        # of the grid samples, with all their augmented copies
   split_seed: 0

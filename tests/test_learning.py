@@ -9,7 +9,15 @@ import pytest
 import torch
 
 from src.control.law import control_update
-from src.core.training import config_fingerprint, load_resume, resume_state, run_steps, warmup_cosine
+from src.core.training import (
+    autocast,
+    config_fingerprint,
+    load_resume,
+    resolve_precision,
+    resume_state,
+    run_steps,
+    warmup_cosine,
+)
 from src.learning.augment import augment, module_geometry, select_captures
 from src.learning.maskset import MaskSet, load_maskset, save_maskset
 from src.learning.models import (
@@ -27,6 +35,7 @@ from src.learning.train import (
     controller_batch,
     dice_loss,
     evaluate_controller,
+    pooled_masks,
     sample_pairs,
     split_by_base,
     train_controller,
@@ -79,14 +88,14 @@ def test_controller_input_layout_and_voltage_map():
 
 def test_anchor_partner_pairing():
     ms = synthetic_set(10)
-    packed = np.packbits(ms.masks, axis=-1)
+    masks = torch.from_numpy(ms.masks).float()
     anchors, partners = np.array([1, 2, 3]), np.array([7, 8, 9])
-    x, y = controller_batch(packed, ms.volts, anchors, partners, 5.0, "absolute", torch.device("cpu"))
+    x, y = controller_batch(masks, ms.volts, anchors, partners, 5.0, "absolute", torch.device("cpu"))
     assert torch.equal(x[:, :3].bool(), torch.from_numpy(ms.masks[anchors]))
     assert torch.equal(x[:, 3:6].bool(), torch.from_numpy(ms.masks[partners]))
     assert torch.allclose(x[:, 6:9, 0, 0], torch.from_numpy(ms.volts[anchors]) / 5)
     assert torch.allclose(y, torch.from_numpy(ms.volts[partners]) / 5)
-    _, dy = controller_batch(packed, ms.volts, anchors, partners, 5.0, "delta", torch.device("cpu"))
+    _, dy = controller_batch(masks, ms.volts, anchors, partners, 5.0, "delta", torch.device("cpu"))
     assert torch.allclose(dy, torch.from_numpy(ms.volts[partners] - ms.volts[anchors]) / 5)
 
 
@@ -247,6 +256,36 @@ def test_voltage_predictor_runs_channels_last_with_the_plain_layouts_output():
         assert h.is_contiguous()
         plain = model.head(h)
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
+
+
+def test_a_set_pooled_once_gives_the_network_what_it_pools_itself():
+    torch.manual_seed(0)
+    model = VoltagePredictor(9, (8, 8, 8), 8, 0.0, input_size=8, kernel=5).eval()
+    ms = synthetic_set(5)
+    pooled = pooled_masks(model, np.packbits(ms.masks, axis=-1), torch.device("cpu"), chunk=2)
+    assert pooled.shape == (5, 3, 8, 8) and pooled.dtype == torch.float32
+    anchors, partners, volts = np.array([0, 1, 2]), np.array([4, 3, 2]), ms.volts.astype(np.float32)
+    x_small, _ = controller_batch(pooled, volts, anchors, partners, 5.0, "absolute", torch.device("cpu"))
+    x_full, _ = controller_batch(torch.from_numpy(ms.masks).float(), volts, anchors, partners, 5.0, "absolute",
+                                 torch.device("cpu"))
+    assert x_small.shape[-1] == 8 and x_full.shape[-1] == SIZE
+    with torch.no_grad():
+        torch.testing.assert_close(model(x_small), model(x_full), rtol=1e-5, atol=1e-6)
+
+
+def test_bf16_falls_back_to_fp32_where_the_cpu_has_no_bf16(monkeypatch):
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32"
+    with pytest.raises(ValueError, match="'fp16'"):
+        resolve_precision("fp16", cpu)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    assert resolve_precision("bf16", cpu) == "fp32"
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    assert resolve_precision("bf16", cpu) == "bf16"
+    with autocast("bf16", cpu):
+        assert torch.nn.functional.linear(torch.ones(2, 3), torch.ones(4, 3)).dtype == torch.bfloat16
+    with autocast("fp32", cpu):
+        assert torch.nn.functional.linear(torch.ones(2, 3), torch.ones(4, 3)).dtype == torch.float32
 
 
 def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):

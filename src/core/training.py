@@ -3,6 +3,10 @@
 A run is `iterations` optimizer steps under a warm-up + cosine learning-rate schedule. Every few steps the
 trainer saves a resume state (its checkpoint plus optimizer, step, history and a fingerprint of config and
 data); a rerun whose fingerprint matches continues from it, any other starts over.
+
+`precision: bf16` runs the forward pass under bfloat16 autocast where the hardware computes in bf16 (a CUDA GPU,
+or a CPU with AVX-512 BF16 or AMX); weights, optimizer state and losses stay fp32. Elsewhere it falls back to fp32,
+since emulated bf16 is slower than fp32, and the trainer's report says which precision ran.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -39,6 +44,28 @@ def warmup_cosine(step: int, total: int, base: float, final_frac: float, warmup:
         return base * (warmup_start + (1 - warmup_start) * step / warmup)
     t = min(1.0, (step - warmup) / max(1, total - warmup))
     return base * (final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def resolve_precision(requested: str, device: torch.device) -> str:
+    """The precision a run will use: `requested` ('fp32' or 'bf16'), or fp32 where bf16 is not native."""
+    if requested not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {requested!r}")
+    if requested == "bf16" and device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        log.info("bf16 requested, but this CPU has no native bf16 arithmetic: training in fp32")
+        return "fp32"
+    if requested == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        return "fp32"
+    return requested
+
+
+def autocast(precision: str, device: torch.device) -> AbstractContextManager:
+    """The forward pass's context for a resolved precision (see `resolve_precision`)."""
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return nullcontext()
 
 
 def config_fingerprint(cfg: dict, data: Path, head_bytes: int | None = None) -> str:

@@ -43,12 +43,16 @@ class VoltagePredictor(nn.Module):
         self.encoder = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.head = nn.Sequential(nn.Linear(c_in, hidden), nn.ReLU(inplace=True), nn.Dropout(dropout),
                                   nn.Linear(hidden, 3))
-        self.to(memory_format=torch.channels_last)  # NHWC: a training step takes ≈ a quarter less on a CPU
+        self.to(memory_format=torch.channels_last)  # NHWC: oneDNN's fast layout for these convolutions on a CPU
+
+    def pool(self, x: torch.Tensor) -> torch.Tensor:
+        """Float maps (B, C, S, S) area-averaged to the input size; a training set is pooled once with this."""
+        if self.input_size and x.shape[-1] != self.input_size:
+            return nn.functional.adaptive_avg_pool2d(x.float(), self.input_size)
+        return x.float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.input_size and x.shape[-1] != self.input_size:
-            x = nn.functional.adaptive_avg_pool2d(x, self.input_size)
-        return self.head(self.encoder(x.contiguous(memory_format=torch.channels_last)))
+        return self.head(self.encoder(self.pool(x).contiguous(memory_format=torch.channels_last)))
 
 
 def _double_conv(c_in: int, c_out: int) -> nn.Sequential:
@@ -69,7 +73,7 @@ class LightUNet(nn.Module):
         self.up1, self.dec1 = nn.ConvTranspose2d(2 * base, base, 2, stride=2), _double_conv(2 * base, base)
         self.out = nn.Conv2d(base, 1, 1)
         self.pool = nn.MaxPool2d(2)
-        self.to(memory_format=torch.channels_last)  # NHWC: a training step of all three takes ≈ 40 % less on a CPU
+        self.to(memory_format=torch.channels_last)  # NHWC: oneDNN's fast layout for these convolutions on a CPU
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         e1 = self.enc1(x.contiguous(memory_format=torch.channels_last))

@@ -1,8 +1,9 @@
 """Training of the voltage predictor and the mask reconstructor, and their held-out evaluation.
 
 Splits are made on the grid sample a pair comes from (`MaskSet.base`): every augmented copy of a
-held-out pose is held out too, so no variant of a validation pose is ever trained on. Masks stay
-bit-packed in memory and are unpacked batch by batch.
+held-out pose is held out too, so no variant of a validation pose is ever trained on. The reconstructor's
+masks stay bit-packed in memory and are unpacked batch by batch; the controller's are pooled to its network's
+input size once (`pooled_masks`). `precision` (src/core/training.py) picks fp32 or bf16 autocast.
 
 Controller pairs (the paper's): anchor and partner drawn at random from the training set; input =
 (anchor mask, partner mask, anchor voltage map), target = partner voltage. Adam, Smooth L1, cosine
@@ -24,12 +25,22 @@ import torch
 from torch import nn
 
 from src.core.labels import MUSCLES
-from src.core.training import config_fingerprint, load_resume, report, resume_state, run_steps, warmup_cosine
+from src.core.training import (
+    autocast,
+    config_fingerprint,
+    load_resume,
+    report,
+    resolve_precision,
+    resume_state,
+    run_steps,
+    warmup_cosine,
+)
 from src.learning.maskset import MaskSet, load_maskset, unpack
 from src.learning.models import (
     MaskFiller,
     Reconstructor,
     VoltageEstimator,
+    VoltagePredictor,
     build_predictor,
     controller_input,
     reconstructor_input,
@@ -85,11 +96,18 @@ class PairSampler:
         return anchors, partners
 
 
-def controller_batch(packed: np.ndarray, volts: np.ndarray, anchors: np.ndarray, partners: np.ndarray, v_max: float,
+def pooled_masks(model: VoltagePredictor, packed: np.ndarray, device: torch.device, chunk: int = 1024) -> torch.Tensor:
+    """Every sample's bit-packed masks, unpacked and area-averaged to the network's input size once: (N, C, s, s)
+    float32 on `device`. A batch is then a gather, and the forward pass, which pools the same way, sees its own
+    input size and pools nothing (a 96 px set at 32 px: a ninth of the memory, a fifth off every step)."""
+    return torch.cat([model.pool(torch.from_numpy(unpack(packed[i:i + chunk]))).to(device)
+                      for i in range(0, len(packed), chunk)])
+
+
+def controller_batch(masks: torch.Tensor, volts: np.ndarray, anchors: np.ndarray, partners: np.ndarray, v_max: float,
                      predicts: str, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Network input (B, 9, S, S) and target (B, 3) in units of V_max."""
-    current = torch.from_numpy(unpack(packed[anchors])).to(device)
-    target = torch.from_numpy(unpack(packed[partners])).to(device)
+    """Network input (B, 9, s, s) from the set's (pooled) masks and target (B, 3) in units of V_max."""
+    current, target = masks[torch.from_numpy(anchors)].to(device), masks[torch.from_numpy(partners)].to(device)
     va, vp = torch.from_numpy(volts[anchors]).to(device), torch.from_numpy(volts[partners]).to(device)
     y = (vp - va) / v_max if predicts == "delta" else vp / v_max
     return controller_input(current, target, va, v_max), y
@@ -149,7 +167,9 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
     ms, train_idx, val_idx, meta = _setup(cfg, data)
     meta = _controller_meta(cfg, ms, meta)
     v_max, predicts = meta["v_max"], cfg["predicts"]
+    precision = resolve_precision(cfg.get("precision", "fp32"), device)
     model = build_predictor(meta).to(device)
+    masks = pooled_masks(model, ms.masks, device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg.get("weight_decay", 0)))
     loss_fn = nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
     total, batch, every = int(cfg["iterations"]), int(cfg["batch_size"]), int(cfg["eval_every"])
@@ -166,14 +186,16 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
     model.train()
 
     def step(i: int, xy: tuple[torch.Tensor, torch.Tensor]) -> dict | None:
-        loss = loss_fn(model(xy[0]), xy[1])
+        with autocast(precision, device):
+            out = model(xy[0])
+        loss = loss_fn(out.float(), xy[1])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         running.append(loss.item())
         if (i + 1) % every != 0 and i + 1 != total:
             return None
-        val_loss, val_mae = _controller_val(model, ms, volts, val_pairs, v_max, predicts, loss_fn, device)
+        val_loss, val_mae = _controller_val(model, masks, volts, val_pairs, v_max, predicts, loss_fn, device)
         history.append({"step": i + 1, "epoch": round((i + 1) * batch / len(train_idx), 3),
                         "train_loss": float(np.mean(running)), "val_loss": val_loss, "val_mae_volts": val_mae,
                         "lr": opt.param_groups[0]["lr"]})
@@ -185,19 +207,20 @@ def train_controller(cfg: dict, data: str | Path, out: str | Path, resume_path: 
 
     elapsed, load_s = run_steps(
         opt, start, total, _schedule(cfg, int(cfg.get("warmup", 0))),
-        lambda i: controller_batch(ms.masks, volts, *train_pairs(rng, batch), v_max, predicts, device), step,
+        lambda i: controller_batch(masks, volts, *train_pairs(rng, batch), v_max, predicts, device), step,
         f"train {out.stem}", every, _checkpointer(resume_path, model, meta, opt, history, fingerprint))
     return _finish(out, model, meta, history, resume_path, start, total, elapsed, load_s) | {
-        "train_pairs": int(len(train_idx)), "val_pairs": int(len(val_idx))}
+        "train_pairs": int(len(train_idx)), "val_pairs": int(len(val_idx)), "precision": precision}
 
 
 @torch.no_grad()
-def _controller_val(model, ms, volts, pairs, v_max, predicts, loss_fn, device) -> tuple[float, float]:
+def _controller_val(model, masks, volts, pairs, v_max, predicts, loss_fn, device) -> tuple[float, float]:
+    """Validation in fp32, as the controller runs."""
     model.eval()
     losses, errs = [], []
     for i in range(0, len(pairs[0]), 256):
         a, p = pairs[0][i:i + 256], pairs[1][i:i + 256]
-        x, y = controller_batch(ms.masks, volts, a, p, v_max, predicts, device)
+        x, y = controller_batch(masks, volts, a, p, v_max, predicts, device)
         out = model(x)
         losses.append(loss_fn(out, y).item() * len(a))
         errs.append((out - y).abs().mul(v_max).mean(1).cpu().numpy())
