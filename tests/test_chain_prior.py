@@ -22,6 +22,12 @@ def test_a_weak_tip_touching_the_chain_fills_the_count_and_a_stray_one_does_not(
     assert complete_chain(FOUND, candidates, scores, count=2) == []  # the count is met already
 
 
+def test_a_proposal_across_the_plate_of_two_found_modules_is_not_a_missing_module():
+    across = [101, 135, 161, 185]  # the lower part of module 1 and the upper part of 2, neither a copy nor a part
+    candidates = np.array([across, TIP], float)
+    assert complete_chain(FOUND, candidates, np.array([0.6, 0.14]), count=3) == [1]
+
+
 def test_two_missing_modules_hang_one_from_the_other():
     below_tip = [106, 259, 158, 290]
     candidates = np.array([below_tip, TIP], float)  # the lower one alone touches nothing found

@@ -209,3 +209,18 @@ def test_a_box_inside_a_better_one_is_suppressed_but_chain_neighbours_are_kept()
     boxes = np.array([[200, 60, 260, 150], [205, 95, 265, 140], [200, 145, 262, 235]])
     scores = np.array([0.99, 0.6, 0.97])
     assert sorted(suppress_contained(boxes, scores).tolist()) == [0, 2]
+
+
+def test_a_box_across_the_plate_of_two_better_ones_is_suppressed():
+    from src.perception.extractor import covered_share, suppress_contained
+
+    # a hard N = 5 chain bent sideways (held-out hard chain 17): modules 4 and 5 at 0.995 and 0.981, and one
+    # proposal at 0.751 over the lower half of 4 and the upper half of 5; module 3 overlaps 4 at their plate
+    module3, module4, module5 = [162, 227, 239, 315], [120, 304, 209, 385], [82, 362, 168, 440]
+    across = [99, 312, 193, 445]
+    boxes = np.array([module3, module4, module5, across], float)
+    assert covered_share(boxes[3], boxes[1:2]) < 0.6 and covered_share(boxes[3], boxes[2:3]) < 0.6  # neither alone
+    assert covered_share(boxes[3], boxes[1:3]) > 0.6  # but the two together
+    assert covered_share(boxes[1], boxes[[0, 2]]) < 0.3  # a real module: its neighbours cover only its plates
+    assert sorted(suppress_contained(boxes, np.array([0.999, 0.995, 0.981, 0.751])).tolist()) == [0, 1, 2]
+    assert covered_share(np.array([0.0, 0, 10, 10]), np.array([[0.0, 0, 5, 10]])) == 0.5

@@ -2,13 +2,15 @@
 
 When the module count is known (a control run) and the detector's confident proposals fall short of it, a weak
 proposal is taken only where the chain says a module must be: touching a module already found, and neither a
-copy of one nor a part of one. A tip module turned away from the camera scores low, but it hangs where the
-chain above it ends; a stray proposal on the cloth does not.
+copy of one nor a part of one (or of two, across their plate). A tip module turned away from the camera scores
+low, but it hangs where the chain above it ends; a stray proposal on the cloth does not.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from src.perception.extractor import covered_share
 
 DUPLICATE_IOU = 0.3  # a proposal overlapping a found module this much is that module proposed again
 INSIDE_FRAC = 0.6  # or lying this much inside one: a part of it (as suppress_contained)
@@ -49,7 +51,7 @@ def complete_chain(found: np.ndarray, candidates: np.ndarray, scores: np.ndarray
         best = None
         for i in np.argsort(-np.asarray(scores, float), kind="stable"):
             box = np.asarray(candidates[i], float)
-            if i in taken or any(_repeats(box, c) for c in chain):
+            if i in taken or any(_repeats(box, c) for c in chain) or covered_share(box, np.array(chain)) > INSIDE_FRAC:
                 continue
             if min(box_gap(box, c) for c in chain) <= reach:
                 best = int(i)

@@ -38,16 +38,25 @@ def sort_top_to_bottom(boxes: np.ndarray) -> np.ndarray:
     return np.argsort((boxes[:, 1] + boxes[:, 3]) / 2.0, kind="stable")
 
 
+def covered_share(box: np.ndarray, others: np.ndarray) -> float:
+    """The share of `box` (x0, y0, x1, y1) that the union of the `others` boxes covers, on the pixel grid."""
+    x0, y0 = np.floor(box[:2]).astype(int)
+    x1, y1 = np.maximum(np.ceil(box[2:]).astype(int), (x0 + 1, y0 + 1))
+    covered = np.zeros((y1 - y0, x1 - x0), bool)
+    for ox0, oy0, ox1, oy1 in np.asarray(others, float).reshape(-1, 4):
+        covered[max(int(round(oy0)) - y0, 0):max(int(round(oy1)) - y0, 0),
+                max(int(round(ox0)) - x0, 0):max(int(round(ox1)) - x0, 0)] = True
+    return float(covered.mean())
+
+
 def suppress_contained(boxes: np.ndarray, scores: np.ndarray, max_inside: float = 0.6) -> np.ndarray:
-    """Indices of boxes to keep, best first: a box lying mostly inside a better-scoring one is a part
-    of that module proposed again (modules in a chain overlap only at their plates)."""
+    """Indices of boxes to keep, best first: a box lying mostly inside the better-scoring ones kept is a part of
+    a module proposed again, or the halves of two neighbours proposed as one across their plate (modules in a
+    chain overlap only at their plates)."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     kept: list[int] = []
     for i in np.argsort(-np.asarray(scores), kind="stable"):
-        area = max((boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1]), 1e-9)
-        inside = [np.prod(np.clip(np.minimum(boxes[i, 2:], boxes[j, 2:]) - np.maximum(boxes[i, :2], boxes[j, :2]),
-                                  0, None)) / area for j in kept]
-        if not inside or max(inside) <= max_inside:
+        if not kept or covered_share(boxes[i], boxes[kept]) <= max_inside:
             kept.append(int(i))
     return np.array(kept, int)
 
