@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-TOPICS = ["capture", "perception", "control_step"]
+TOPICS = ["capture", "perception", "control_step", "training"]
 LONG_TOPICS = ["pipeline"]  # hours on a CPU: named, never by default
 
 
