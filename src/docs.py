@@ -58,7 +58,10 @@ def headline_table(reports: Path) -> str:
     metrics = {experiment: _metrics(reports, experiment) for _, experiment, _ in HEADLINE_ROWS}  # each read once
     structural = metrics["structural"]
     counts = [str(n) for n in structural["module_counts"]]
-    planned = {experiment: len(m["postures"]) for experiment, m in metrics.items()}  # targets per N
+    def planned(experiment: str, n: str) -> int:  # targets at N, whether or not their runs finished
+        m = metrics[experiment]
+        return int(m.get("targets_by_n", {}).get(n, len(m["postures"])))
+
     lines = ["| final normalized MSE, mean over targets | " + " | ".join(f"N = {n}" for n in counts)
              + " | N = 5 tip error (depth part) |",
              "|---" * (len(counts) + 2) + "|"]
@@ -70,13 +73,13 @@ def headline_table(reports: Path) -> str:
             if r is None or r["final_nmse_mean"] is None:
                 cells.append("–")
                 continue
-            short = "" if r["runs"] == planned[experiment] else f" ({r['runs']} of {planned[experiment]})"
+            short = "" if r["runs"] == planned(experiment, n) else f" ({r['runs']} of {planned(experiment, n)})"
             cells.append(f"{r['final_nmse_mean']:.3f}{short}")
         tip = results.get(counts[-1])
         cells.append("–" if tip is None or tip["final_tip_error_mm_mean"] is None else
                      f"{tip['final_tip_error_mm_mean']:.0f} mm ({tip['final_tip_error_depth_mm_mean']:.0f})")
-        fewer = planned[experiment] != planned["structural"]  # the same N, fewer targets: say so
-        lines.append(f"| {label}{f' ({planned[experiment]} targets per N)' if fewer else ''} | "
+        fewer = planned(experiment, counts[0]) != planned("structural", counts[0])  # fewer targets: say so
+        lines.append(f"| {label}{f' ({planned(experiment, counts[0])} targets per N)' if fewer else ''} | "
                      + " | ".join(cells) + " |")
     floor = structural["results"]["ours"]
     lines.append("| noise floor (two captures of the target) | "

@@ -99,15 +99,19 @@ def test_the_headline_says_when_a_row_has_fewer_targets(tmp_path: Path) -> None:
 
     named = ["twisted", "forward", "rightward", "leftward", "backward"]
     for experiment in {e for _, e, _ in HEADLINE_ROWS}:
-        postures = named + ([f"random_{i:02d}" for i in range(19)] if experiment == "structural" else [])
         variants = {v for _, e, v in HEADLINE_ROWS if e == experiment}
-        runs = {"ours": 23}  # one target lost at N = 5
-        metrics = {"module_counts": [1, 5], "postures": postures,
-                   "results": {v: {"1": result(len(postures)), "5": result(runs.get(v, len(postures)))}
-                               for v in variants}}
+        if experiment == "structural":  # 24 targets at N = 1, 37 at N = 5
+            targets = {"1": 24, "5": 37}
+            metrics = {"postures": named + [f"random_{i:02d}" for i in range(32)], "targets_by_n": targets}
+        else:  # the named postures at every N (no targets_by_n: the postures count)
+            targets, metrics = {"1": 5, "5": 5}, {"postures": named}
+        runs = {"ours": targets["5"] - 1}  # one target lost at N = 5
+        metrics |= {"module_counts": [1, 5],
+                    "results": {v: {"1": result(targets["1"]), "5": result(runs.get(v, targets["5"]))}
+                                for v in variants}}
         (tmp_path / "experiments" / experiment).mkdir(parents=True)
         (tmp_path / "experiments" / experiment / "metrics.json").write_text(json.dumps(metrics))
     table = headline_table(tmp_path)
-    assert "| `ours` | 0.100 | 0.100 (23 of 24) |" in table
+    assert "| `ours` | 0.100 | 0.100 (36 of 37) |" in table
     assert "| `ours_2view` | 0.100 | 0.100 |" in table
     assert "| `paper_noaug` (5 targets per N) | 0.100 | 0.100 |" in table

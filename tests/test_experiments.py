@@ -47,6 +47,7 @@ def test_every_experiment_config_runs_on_the_smoke_profile(smoke_suite, exp):
     assert m["runs_planned"] > 0 and m["runs_finished"] == m["runs_planned"], m["failed_runs"]
     series = {v if c == "nominal" else f"{v}:{c}" for v in m["variants"] for c in m["conditions"]}
     assert set(m["results"]) == series
+    assert m["targets_by_n"] == {"2": len(m["postures"])}  # every target of the smoke profile is at N = 2
     for by_n in m["results"].values():
         assert set(by_n) == {"2"}  # the smoke profile runs N = 2
         assert REQUIRED <= set(by_n["2"]) and np.isfinite(by_n["2"]["final_nmse_mean"])

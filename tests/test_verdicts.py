@@ -72,20 +72,26 @@ def test_structural_scores_seeded_random_targets_beside_the_named_postures():
     validate(cfg)
     plan = random_targets(cfg["exp"], float(cfg["rig"]["v_max"]))
     per_n = cfg["exp"]["random_targets"]["per_n"]
-    assert per_n >= 15 and len(plan) == per_n * len(cfg["exp"]["module_counts"])
+    assert min(per_n.values()) >= 15 and per_n[5] > per_n[1] and len(plan) == sum(per_n.values())
     again = random_targets(cfg["exp"], float(cfg["rig"]["v_max"]))  # seeded
     assert all(a[:2] == b[:2] and np.array_equal(a[2], b[2]) for a, b in zip(plan, again, strict=True))
     n5 = [t for t in plan if t[0] == 5]
-    assert [t[1] for t in n5] == [f"random_{i:02d}" for i in range(per_n)]
+    assert [t[1] for t in n5] == [f"random_{i:02d}" for i in range(per_n[5])]
     volts = np.stack([t[2] for t in n5])
-    assert volts.shape == (per_n, 5, 3) and volts.min() >= 0 and volts.max() <= cfg["rig"]["v_max"]
-    assert len({tuple(v.ravel()) for v in volts}) == per_n
+    assert volts.shape == (per_n[5], 5, 3) and volts.min() >= 0 and volts.max() <= cfg["rig"]["v_max"]
+    assert len({tuple(v.ravel()) for v in volts}) == per_n[5]
+    fewer = random_targets({**cfg["exp"], "random_targets": {**cfg["exp"]["random_targets"], "per_n": 19}}, 5.0)
+    assert [t[1] for t in fewer if t[0] == 5] == [f"random_{i:02d}" for i in range(19)]  # one count for every N
+    fewer_n5 = [t for t in fewer if t[0] == 5]
+    assert all(np.array_equal(a[2], b[2]) for a, b in zip(fewer_n5, n5[:19], strict=True))  # more only appends
     other = random_targets({**cfg["exp"], "random_targets": {**cfg["exp"]["random_targets"], "seed": 0}}, 5.0)
     assert not np.allclose(other[0][2], plan[0][2])  # the captures' seed (0) draws other poses: never trained on
     assert random_targets(compose_config(["exp=payload"])["exp"], 5.0) == []
 
 
 @pytest.mark.parametrize("bad, field", [({"per_n": -1, "seed": 2, "coherence": [0, 1]}, "per_n"),
+                                        ({"per_n": {5: -2}, "seed": 2, "coherence": [0, 1]}, "per_n"),
+                                        ({"per_n": {"five": 3}, "seed": 2, "coherence": [0, 1]}, "per_n keys"),
                                         ({"per_n": 3, "seed": 2, "coherence": [0.8, 0.2]}, "coherence"),
                                         ({"per_n": 3, "seed": 2}, "random_targets must be")])
 def test_a_bad_random_target_setting_is_refused_by_name(bad, field):

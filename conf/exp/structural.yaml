@@ -10,5 +10,5 @@ defaults:
 
 name: structural
 title: Structural reconfiguration
-random_targets:
-  per_n: 19               # with the five named postures, 24 targets per N: ours' N = 5 interval within ±0.05
+random_targets:           # with the five named postures 24 targets per N, 37 at N = 5 where runs spread most:
+  per_n: {1: 19, 2: 19, 3: 19, 4: 19, 5: 32}   # a ±0.05 interval needs (1.96 std / 0.05)² targets

@@ -65,6 +65,8 @@ def experiment_metrics(cfg: dict, summaries: list[dict], planned: int, wall_s: f
         "variants": list(gains), "conditions": list(exp["conditions"]),  # variants: the ones that ran
         "module_counts": sorted({s["n_modules"] for s in summaries}) or exp["module_counts"],
         "postures": list(dict.fromkeys(s["posture"] for s in summaries)) or exp["postures"],
+        "targets_by_n": {str(n): len({s["posture"] for s in summaries if s["n_modules"] == n})
+                         for n in sorted({s["n_modules"] for s in summaries})},
         "mask_drop": exp["mask_drop"], "results": M.aggregate(summaries),
         "noise_floor_mse": noise,
         "runs_planned": planned, "runs_finished": sum(s["status"] == "finished" for s in summaries),

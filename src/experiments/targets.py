@@ -49,15 +49,23 @@ def posture_targets(cfg: dict) -> list[tuple[int, str, np.ndarray]]:
     return named + random_targets(exp, v_max)
 
 
+def random_target_counts(per_n: int | dict | None, module_counts: list[int]) -> dict[int, int]:
+    """How many random targets each module count gets: `per_n` as one count for all, or as {N: count}."""
+    if isinstance(per_n, dict):
+        return {n: int(per_n.get(n, 0)) for n in module_counts}
+    return {n: int(per_n or 0) for n in module_counts}
+
+
 def random_targets(exp: dict, v_max: float) -> list[tuple[int, str, np.ndarray]]:
     """`random_targets.per_n` seeded random poses per module count, drawn as the capture draws its poses (a share
-    common to all modules mixed with one per module) from a seed no capture uses, so never trained on."""
+    common to all modules mixed with one per module) from a seed no capture uses, so never trained on. Each N
+    draws from its own stream, so a larger count at one N only appends targets there."""
     spec = exp.get("random_targets") or {}
-    per_n = int(spec.get("per_n") or 0)
-    if per_n == 0:
-        return []
-    plan = pose_plan(per_n, exp["module_counts"], v_max, int(spec["seed"]), tuple(spec["coherence"]))
-    return [(s.n_modules, f"{RANDOM}_{i % per_n:02d}", np.array(s.volts, float)) for i, s in enumerate(plan)]
+    targets = []
+    for n, count in random_target_counts(spec.get("per_n"), list(exp["module_counts"])).items():
+        plan = pose_plan(count, [n], v_max, int(spec["seed"]), tuple(spec["coherence"])) if count else []
+        targets += [(n, f"{RANDOM}_{i:02d}", np.array(s.volts, float)) for i, s in enumerate(plan)]
+    return targets
 
 
 def user_voltages(volts: list, v_max: float) -> np.ndarray:

@@ -77,8 +77,11 @@ def _validate_random_targets(spec: object, where: str) -> None:
     if not isinstance(spec, dict) or set(spec) != {"per_n", "seed", "coherence"}:
         raise ValueError(f"{where}: random_targets must be null or {{per_n, seed, coherence}}, got {spec!r}")
     per_n, seed, coherence = spec["per_n"], spec["seed"], spec["coherence"]
-    if isinstance(per_n, bool) or not isinstance(per_n, int) or per_n < 0:
-        raise ValueError(f"{where}: random_targets.per_n must be a count (0: none), got {per_n!r}")
+    counts = list(per_n.values()) if isinstance(per_n, dict) else [per_n]
+    if isinstance(per_n, dict) and not all(isinstance(n, int) and not isinstance(n, bool) for n in per_n):
+        raise ValueError(f"{where}: random_targets.per_n keys must be module counts, got {sorted(map(str, per_n))}")
+    if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in counts):
+        raise ValueError(f"{where}: random_targets.per_n must be a count (0: none) or {{N: count}}, got {per_n!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"{where}: random_targets.seed must be a non-negative integer, got {seed!r}")
     if (not isinstance(coherence, list) or len(coherence) != 2
