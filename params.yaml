@@ -76,7 +76,6 @@ module_segmenter: &module_segmenter
   batch_size: 2
   lr: 0.001
   checkpoint_every: 50
-  precision: bf16          # bf16 autocast where the hardware has it (else fp32; src/core/training.py)
   seed: 0
 
 module_segmenter_side:     # the same segmenter for the side camera (ours_2view), on its pose captures
@@ -108,7 +107,6 @@ actuator_segmenter:
   batch_size: 4
   lr: 0.001
   checkpoint_every: 50
-  precision: bf16
   seed: 0
 
 mask_dataset:              # grid images -> (L/C/R mask, voltage) pairs

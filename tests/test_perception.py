@@ -163,24 +163,6 @@ def test_segmenter_train_evaluate_predict_round_trip(tiny_coco, tmp_path):
     np.testing.assert_allclose(np.sort(plain["scores"]), np.sort(det["scores"]), atol=1e-4)
 
 
-def test_a_segmenter_trained_in_bf16_runs_its_backbone_in_bf16_and_hands_fp32_on(tiny_coco, tmp_path, monkeypatch):
-    from src.perception.segmenter import AutocastFeatures, load_segmenter
-    from src.perception.train import predict, train_segmenter
-
-    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)  # the bf16 path on any CPU
-    out = tmp_path / "seg.pt"
-    result = train_segmenter(_seg_cfg(precision="bf16"), tiny_coco / "coco" / "train.json", out)
-    assert result["precision"] == "bf16" and all(np.isfinite(r["loss"]) for r in result["history"])
-    model, cfg = load_segmenter(out)
-    assert isinstance(model.backbone, AutocastFeatures) and cfg["precision"] == "bf16"
-    from src.data.atomic import read_png
-
-    det = predict(model, [read_png(tiny_coco / "poses" / "pose_n2_000.png")])[0]
-    assert det["boxes"].dtype == np.float32 and det["masks"].dtype == np.float32  # heads and boxes in fp32
-    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
-    assert not isinstance(load_segmenter(out)[0].backbone, AutocastFeatures)  # no native bf16: all fp32
-
-
 def test_segmenter_training_resumes_from_its_checkpoint(tiny_coco, tmp_path):
     from src.perception.train import train_segmenter
 

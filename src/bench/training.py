@@ -1,4 +1,4 @@
-"""Seconds per training step of every network the pipeline trains, in fp32 and under bf16 autocast.
+"""Seconds per training step of the voltage predictor and the reconstructors, in fp32 and under bf16 autocast.
 
     python -m src.bench training
 
@@ -26,7 +26,6 @@ from src.core.training import autocast
 from src.learning.maskset import unpack
 from src.learning.models import Reconstructor, VoltagePredictor, controller_input, reconstructor_input
 from src.learning.train import bce_dice_loss
-from src.perception.segmenter import build_segmenter
 
 PARAMS = ROOT / "params.yaml"
 
@@ -77,39 +76,6 @@ def _reconstructor(cpu: torch.device, rng: np.random.Generator) -> Callable[[str
     return step
 
 
-def _segmenter(name: str, image_hw: tuple[int, int], instances: int, cpu: torch.device,
-               rng: np.random.Generator) -> Callable[[str], None]:
-    """A Mask R-CNN step on images of the stage's size, each with `instances` tall boxes of its classes."""
-    cfg = _section(name) | {"image_mean": [0.5] * 3, "image_std": [0.25] * 3}
-    model = build_segmenter(cfg, initialize=False).train()
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=float(cfg["lr"]))
-    h, w = image_hw
-    images, targets = [], []
-    for _ in range(int(cfg["batch_size"])):
-        masks = torch.zeros(instances, h, w, dtype=torch.uint8)
-        boxes = []
-        for k in range(instances):
-            x0, y0 = int(rng.integers(0, w // 2)), int(rng.integers(0, h // 2))
-            x1, y1 = x0 + w // 4, y0 + h // 3
-            masks[k, y0:y1, x0:x1] = 1
-            boxes.append([x0, y0, x1, y1])
-        images.append(torch.rand(3, h, w))
-        targets.append({"boxes": torch.tensor(boxes, dtype=torch.float32), "masks": masks,
-                        "labels": torch.tensor([1 + k % len(cfg["classes"]) for k in range(instances)])})
-
-    def step(precision: str) -> None:
-        with autocast(precision, cpu):
-            losses = {k: v.float() for k, v in model(images, targets).items()}
-        loss = sum(losses.values())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 10.0)
-        opt.step()
-
-    return step
-
-
 def _seconds_per_step(step: Callable[[str], None], precision: str, steps: int) -> float:
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -120,9 +86,7 @@ def _seconds_per_step(step: Callable[[str], None], precision: str, steps: int) -
 def main(rounds: int = 3, steps: int = 5, out: Path | None = None) -> dict:
     torch.manual_seed(0)
     cpu, rng = torch.device("cpu"), np.random.default_rng(0)
-    networks = {**_controller(cpu, rng), "reconstructor": _reconstructor(cpu, rng),
-                "module_segmenter": _segmenter("module_segmenter", (640, 480), 3, cpu, rng),
-                "actuator_segmenter": _segmenter("actuator_segmenter", (160, 160), 3, cpu, rng)}
+    networks = {**_controller(cpu, rng), "reconstructor": _reconstructor(cpu, rng)}
     figures = {}
     for name, step in networks.items():
         step("fp32"), step("bf16")  # warm-up: first calls pick kernels and allocate

@@ -29,7 +29,6 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
-from src.core.training import resolve_precision
 from src.data.atomic import LoadError, first_line, fit_checkpoint, load_torch, require_finite, write_bytes
 
 log = logging.getLogger(__name__)
@@ -125,21 +124,6 @@ def save_segmenter(path: str | Path, model: MaskRCNN, cfg: dict, extra: dict[str
     write_bytes(path, buf.getvalue())
 
 
-class AutocastFeatures(nn.Module):
-    """A backbone run under bf16 autocast (where a segmenter trained under it, on hardware with bf16), its features
-    handed to the heads in fp32: the backbone is most of the compute, and boxes decoded in bf16 would round a
-    400 px coordinate to 2 px."""
-
-    def __init__(self, backbone: nn.Module) -> None:
-        super().__init__()
-        self.inner, self.out_channels = backbone, backbone.out_channels
-
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        with torch.autocast(x.device.type, dtype=torch.bfloat16):
-            features = self.inner(x)
-        return {k: v.float() for k, v in features.items()}
-
-
 def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tuple[MaskRCNN, dict]:
     """The model in eval mode, its convolution weights channels-last, and its config; `weights_only=True`, so a
     checkpoint cannot run code."""
@@ -157,8 +141,6 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
         return model
 
     model = fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval()
-    if resolve_precision(ckpt["config"].get("precision", "fp32"), torch.device(device)) == "bf16":
-        model.backbone = AutocastFeatures(model.backbone)
     # NHWC weights let oneDNN skip a layout conversion per convolution: faster perception on a CPU, the same
     # detections (src/bench/perception.py measures it)
     return model.to(memory_format=torch.channels_last), ckpt["config"]

@@ -22,16 +22,7 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from tqdm import tqdm
 
-from src.core.training import (
-    autocast,
-    config_fingerprint,
-    load_resume,
-    report,
-    resolve_precision,
-    resume_state,
-    run_steps,
-    warmup_cosine,
-)
+from src.core.training import config_fingerprint, load_resume, report, resume_state, run_steps, warmup_cosine
 from src.data.atomic import read_png
 from src.perception.segmenter import build_segmenter, load_segmenter, save_segmenter
 
@@ -165,14 +156,12 @@ def train_segmenter(
     resume_path = Path(resume_path) if resume_path else None
     start, history = load_resume(resume_path, fingerprint, model, opt, out.name, device)
     batches = iter(_loader(ds, cfg, start))
-    precision = resolve_precision(cfg.get("precision", "fp32"), torch.device(device))
     model.train()
 
     def step(i: int, batch: tuple) -> dict:
         images = [im.to(device) for im in batch[0]]
         targets = [{k: v.to(device) for k, v in t.items()} for t in batch[1]]
-        with autocast(precision, torch.device(device)):
-            losses = {k: v.float() for k, v in model(images, targets).items()}
+        losses = model(images, targets)
         loss = sum(losses.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"{out.name}: loss became {loss.item()} at step {i} ({losses})")
@@ -197,7 +186,7 @@ def train_segmenter(
     save_segmenter(out, model, cfg, {"history": history})
     if resume_path:
         resume_path.unlink(missing_ok=True)
-    return report(history, start, total, elapsed, load_s) | {"config": cfg, "precision": precision}
+    return report(history, start, total, elapsed, load_s) | {"config": cfg}
 
 
 @torch.inference_mode()

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
             writer.writeheader()
             writer.writerows(result["history"])
         val = evaluate_coco(out, coco / "val.json", device)
-        summary = {k: result[k] for k in ("train_s", "iterations", "resumed_from", "data_loading_frac", "precision")}
+        summary = {k: result[k] for k in ("train_s", "iterations", "resumed_from", "data_loading_frac")}
         summary |= {"final_loss": round(result["history"][-1]["loss"], 4), "val": val, "device": str(device)}
         (report / f"{args.name}.json").write_text(json.dumps(summary, indent=2) + "\n")
         run.log_history(result["history"])
