@@ -76,7 +76,8 @@ module_segmenter: &module_segmenter
   batch_size: 2
   lr: 0.001
   checkpoint_every: 50
-  seed: 0
+  inference_precision: bf16  # at run time the backbone under bf16 autocast where the hardware has it, the heads fp32
+  seed: 0                    # (training stays fp32: docs/decisions.md)
 
 module_segmenter_side:     # the same segmenter for the side camera (ours_2view), on its pose captures
   <<: *module_segmenter
@@ -107,6 +108,7 @@ actuator_segmenter:
   batch_size: 4
   lr: 0.001
   checkpoint_every: 50
+  inference_precision: bf16
   seed: 0
 
 mask_dataset:              # grid images -> (L/C/R mask, voltage) pairs

@@ -81,6 +81,7 @@ def write_untrained_segmenters(models: Path) -> None:
     actuator_cfg["patch"] = PATCH
     for cfg in (module_cfg, actuator_cfg):  # training measures these on its data set; any values do here
         cfg["image_mean"], cfg["image_std"] = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
+        cfg["inference_precision"] = "fp32"  # random weights score near the thresholds: keep the proposals expected
     torch.manual_seed(0)
     save_segmenter(models / "module_segmenter.pt", build_segmenter(module_cfg, initialize=False), module_cfg)
     save_segmenter(models / "module_segmenter_side.pt", build_segmenter(module_cfg, initialize=False), module_cfg)

@@ -163,6 +163,30 @@ def test_segmenter_train_evaluate_predict_round_trip(tiny_coco, tmp_path):
     np.testing.assert_allclose(np.sort(plain["scores"]), np.sort(det["scores"]), atol=1e-4)
 
 
+def test_a_segmenter_runs_its_backbone_in_bf16_where_its_config_says_so(tiny_coco, tmp_path, monkeypatch):
+    from src.data.atomic import read_png
+    from src.perception.segmenter import load_segmenter, save_segmenter
+    from src.perception.train import predict, train_segmenter
+
+    out = tmp_path / "seg.pt"
+    train_segmenter(_seg_cfg(), tiny_coco / "coco" / "train.json", out)
+    model, cfg = load_segmenter(out)
+    save_segmenter(out, model, cfg | {"inference_precision": "bf16"})  # the same weights, run in bf16
+    image = read_png(tiny_coco / "poses" / "pose_n2_000.png")
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)  # the bf16 path on any CPU
+    bf16, _ = load_segmenter(out)
+    inner = []
+    bf16.backbone.body.conv1.register_forward_hook(lambda m, a, y: inner.append(y.dtype))
+    features = bf16.backbone(torch.rand(1, 3, 64, 64))
+    assert inner == [torch.bfloat16] and all(f.dtype == torch.float32 for f in features.values())  # heads get fp32
+    assert not torch.is_autocast_enabled("cpu")  # the hook left autocast
+    det = predict(bf16, [image])[0]
+    assert det["boxes"].dtype == np.float32 and det["masks"].shape[1:] == (640, 480)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    fallback, _ = load_segmenter(out)
+    assert not fallback.backbone._forward_hooks  # no native bf16: the backbone runs in fp32
+
+
 def test_segmenter_training_resumes_from_its_checkpoint(tiny_coco, tmp_path):
     from src.perception.train import train_segmenter
 

@@ -29,6 +29,7 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
+from src.core.training import resolve_precision
 from src.data.atomic import LoadError, first_line, fit_checkpoint, load_torch, require_finite, write_bytes
 
 log = logging.getLogger(__name__)
@@ -124,9 +125,27 @@ def save_segmenter(path: str | Path, model: MaskRCNN, cfg: dict, extra: dict[str
     write_bytes(path, buf.getvalue())
 
 
+def bf16_backbone(model: MaskRCNN) -> MaskRCNN:
+    """Run the model's backbone, most of its compute, under bf16 autocast and hand its features to the heads in
+    fp32. With the heads in bf16 too, boxes would be decoded in bf16, which rounds a 400 px coordinate to 2 px.
+    Forward hooks, so the weights keep their names."""
+    def enter(module: nn.Module, args: tuple) -> None:
+        module._autocast = torch.autocast(args[0].device.type, dtype=torch.bfloat16)
+        module._autocast.__enter__()
+
+    def leave(module: nn.Module, args: tuple, features: dict | None) -> dict | None:
+        module.__dict__.pop("_autocast").__exit__(None, None, None)
+        return None if features is None else {k: v.float() for k, v in features.items()}
+
+    model.backbone.register_forward_pre_hook(enter)
+    model.backbone.register_forward_hook(leave, always_call=True)  # leaves autocast on an exception too
+    return model
+
+
 def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tuple[MaskRCNN, dict]:
-    """The model in eval mode, its convolution weights channels-last, and its config; `weights_only=True`, so a
-    checkpoint cannot run code."""
+    """The model in eval mode, its convolution weights channels-last, its backbone under bf16 where its config's
+    `inference_precision` says so and the hardware has bf16, and its config; `weights_only=True`, so a checkpoint
+    cannot run code."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: segmenter checkpoint not found (run `dvc repro` to train it)")
@@ -141,6 +160,8 @@ def load_segmenter(path: str | Path, device: str | torch.device = "cpu") -> tupl
         return model
 
     model = fit_checkpoint(path, "segmenter checkpoint", make).to(device).eval()
+    if resolve_precision(ckpt["config"].get("inference_precision", "fp32"), torch.device(device)) == "bf16":
+        bf16_backbone(model)
     # NHWC weights let oneDNN skip a layout conversion per convolution: faster perception on a CPU, the same
     # detections (src/bench/perception.py measures it)
     return model.to(memory_format=torch.channels_last), ckpt["config"]
