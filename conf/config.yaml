@@ -8,8 +8,7 @@ defaults:
   - override hydra/job_logging: stdout   # log to the terminal; no files of Hydra's own
   - _self_
 
-steps: 8                   # control steps per run: twice the paper's convergence (about 4 at K = 0.5); the
-                           # default evaluate (all experiments, 315 runs) takes about 30 min on 2 cores
+steps: 8                   # control steps per run: twice the paper's convergence (about 4 at K = 0.5)
 frames_per_capture: 16     # each capture of an experiment is the mean of 16 camera frames (≈0.5 s at 30 fps):
                            # the robot is at rest, so only the sensor noise falls (std /4); data capture takes 1
 initial_volts: 0.0         # every run starts from the vented robot (this voltage on every muscle)

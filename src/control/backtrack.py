@@ -82,8 +82,8 @@ class StepBacktrack:
     def take_back(self, last: bool = False) -> np.ndarray:
         """The command after a worse step: from the best state, along its step, `shrink` times as far as before
         (or, as the last command, the best image's volts when it counts)."""
-        if last and self._ends_at_best():
-            return self.best_seen[1].copy()
+        if (final := self._final_at_best(last)) is not None:
+            return final
         self.scale *= self.shrink
         self.taken_back += 1
         best = self.best
@@ -100,9 +100,12 @@ class StepBacktrack:
         self.accepted += 1
         if self.accepted > self.warmup_steps:
             self.best = _Best(float(discrepancy), np.array(volts, float), np.array(v_hat, float), float(gain))
-        if last and self._ends_at_best():
-            return self.best_seen[1].copy()
+        if (final := self._final_at_best(last)) is not None:
+            return final
         return control_update(volts, v_hat, gain * self.scale, self.v_max)
 
-    def _ends_at_best(self) -> bool:
-        return self.best_seen is not None and self.best_seen[0] < self.end_at_best_below
+    def _final_at_best(self, last: bool) -> np.ndarray | None:
+        """As the last command, the best image's volts when it counts (below `end_at_best_below`); else None."""
+        if last and self.best_seen is not None and self.best_seen[0] < self.end_at_best_below:
+            return self.best_seen[1].copy()
+        return None
