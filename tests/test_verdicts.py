@@ -110,6 +110,9 @@ def test_the_report_pairs_targets_and_folds_random_ones_into_one_column():
     rows = posture_table(runs, ["ours"], ["twisted", "random_00", "random_01"])
     assert rows[0] == "| series | N | twisted | random (2, mean) |"
     assert rows[2] == "| ours | 1 | 0.20 | 0.20 |"
+    more_at_5 = runs + [run(s, "random_02", 0.5 + off, n=5) for s, off in (("ours", 0.0), ("paper", 0.2))]
+    table = paired_table({"runs": more_at_5}, [("ours", "paper")])  # more targets at N = 5 than at N = 1
+    assert "(3 targets)" in table[2] and "(4 targets)" in table[2]
 
 
 def test_a_further_structural_variant_is_shown_and_compared_with_what_it_extends():
