@@ -200,10 +200,11 @@ controller_ours_2view:     # ours with the side view's silhouettes (11 input cha
 
 reconstructor: &reconstructor  # three light U-Nets, one per missing channel, on the augmented set
   kind: reconstructor
-  arch: {base: 8}          # 8-16-32 channels: ≈0.5 s per step of all three on 2 CPU cores at batch 16
+  arch: {base: 8}          # 8-16-32 channels
   iterations: 1200
   batch_size: 16
   lr: 0.001
+  precision: bf16          # as the controllers (src/core/training.py)
   eval_every: 100
   val_fraction: 0.1
   split_seed: 0

@@ -310,12 +310,15 @@ def test_voltage_normalization_comes_from_the_checkpoint(tmp_path):
         MaskFiller.load(tmp_path / "c.pt")
 
 
-def test_reconstructor_trains_and_fills_only_single_missing_channels(tmp_path):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_reconstructor_trains_and_fills_only_single_missing_channels(tmp_path, monkeypatch, precision):
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)  # the bf16 path on any CPU
     save_maskset(tmp_path / "s.npz", synthetic_set())
     cfg = {"kind": "reconstructor", "arch": {"base": 4}, "iterations": 4, "batch_size": 4, "lr": 1e-3,
-           "eval_every": 2, "val_fraction": 0.2, "split_seed": 0, "seed": 0}
+           "eval_every": 2, "val_fraction": 0.2, "split_seed": 0, "seed": 0, "precision": precision}
     result = train_reconstructor(cfg, tmp_path / "s.npz", tmp_path / "r.pt")
     assert len(result["history"]) == 2 and "val_iou_left" in result["history"][-1]
+    assert result["precision"] == precision and np.isfinite(result["history"][-1]["train_loss"])
     filler = MaskFiller.load(tmp_path / "r.pt")
     ms = synthetic_set(3)
     found = np.array([[False, True, True], [True, True, True], [False, False, True]])

@@ -269,6 +269,7 @@ def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_pat
     data, out, device = Path(data), Path(out), torch.device(device)
     ms, train_idx, val_idx, meta = _setup(cfg, data)
     v_max = meta["v_max"]
+    precision = resolve_precision(cfg.get("precision", "fp32"), device)
     model = Reconstructor(int(cfg["arch"]["base"])).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
     total, batch, every = int(cfg["iterations"]), int(cfg["batch_size"]), int(cfg["eval_every"])
@@ -287,7 +288,9 @@ def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_pat
 
     def step(i: int, mv: tuple[torch.Tensor, torch.Tensor]) -> dict | None:
         masks, v = mv
-        loss = sum(bce_dice_loss(model(reconstructor_input(masks, v, c, v_max), c), masks[:, c]) for c in range(3)) / 3
+        with autocast(precision, device):
+            logits = [model(reconstructor_input(masks, v, c, v_max), c) for c in range(3)]
+        loss = sum(bce_dice_loss(out.float(), masks[:, c]) for c, out in enumerate(logits)) / 3
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -305,7 +308,7 @@ def train_reconstructor(cfg: dict, data: str | Path, out: str | Path, resume_pat
 
     elapsed, load_s = run_steps(opt, start, total, _schedule(cfg), fetch, step, f"train {out.stem}", every,
                                 _checkpointer(resume_path, model, meta, opt, history, fingerprint))
-    return _finish(out, model, meta, history, resume_path, start, total, elapsed, load_s)
+    return _finish(out, model, meta, history, resume_path, start, total, elapsed, load_s) | {"precision": precision}
 
 
 def reconstruction_scores(filler: MaskFiller, masks: np.ndarray, volts: np.ndarray) -> dict:
