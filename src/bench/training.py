@@ -24,7 +24,7 @@ from src.bench import write_report
 from src.config import ROOT, load_params, load_perception_chain
 from src.core.training import autocast
 from src.learning.maskset import unpack
-from src.learning.models import Reconstructor, VoltagePredictor, controller_input, reconstructor_input
+from src.learning.models import Reconstructor, build_predictor, controller_input, reconstructor_input
 from src.learning.train import bce_dice_loss
 
 PARAMS = ROOT / "params.yaml"
@@ -38,8 +38,7 @@ def _controller(cpu: torch.device, rng: np.random.Generator) -> dict[str, Callab
     """Steps of the voltage predictor: from a set pooled once (as it trains) and from the packed 96 px set."""
     cfg, size = _section("controller_paper"), int(load_perception_chain()["patches"]["size"])
     arch, batch = cfg["arch"], int(cfg["batch_size"])
-    model = VoltagePredictor(9, tuple(arch["channels"]), int(arch["hidden"]), float(arch["dropout"]),
-                             int(arch["input_size"]), int(arch["kernel"]))
+    model = build_predictor({"arch": arch})  # as a checkpoint's meta builds it: 3 mask channels, 9 inputs
     opt, loss_fn = torch.optim.Adam(model.parameters()), nn.SmoothL1Loss(beta=float(cfg["smooth_l1_beta"]))
     packed = np.packbits(rng.random((4 * batch, 3, size, size)) > 0.5, axis=-1)
     pooled = model.pool(torch.from_numpy(unpack(packed)))
@@ -97,11 +96,10 @@ def main(rounds: int = 3, steps: int = 5, out: Path | None = None) -> dict:
         fp32, bf16 = statistics.median(times["fp32"]), statistics.median(times["bf16"])
         figures[name] = {"fp32_s_per_step": round(fp32, 4), "bf16_s_per_step": round(bf16, 4),
                          "bf16_speedup": round(fp32 / bf16, 2)}
-    pooled = figures["controller"]["bf16_s_per_step"]
+    as_trained = figures["controller_unpooled"]["fp32_s_per_step"] / figures["controller"]["bf16_s_per_step"]
     report = {"networks": figures, "bf16_native": bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()),
-                              "controller_speedup_as_trained": round(figures["controller_unpooled"]["fp32_s_per_step"]
-                                                                     / pooled, 2),
-                              "threads": torch.get_num_threads(), "device": "cpu"}
+              "controller_speedup_as_trained": round(as_trained, 2), "threads": torch.get_num_threads(),
+              "device": "cpu"}
     write_report("training", report, out)
     return report
 

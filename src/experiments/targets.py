@@ -63,7 +63,7 @@ def random_targets(exp: dict, v_max: float) -> list[tuple[int, str, np.ndarray]]
     spec = exp.get("random_targets") or {}
     targets = []
     for n, count in random_target_counts(spec.get("per_n"), list(exp["module_counts"])).items():
-        plan = pose_plan(count, [n], v_max, int(spec["seed"]), tuple(spec["coherence"])) if count else []
+        plan = pose_plan(count, [n], v_max, int(spec["seed"]), tuple(spec["coherence"]))
         targets += [(n, f"{RANDOM}_{i:02d}", np.array(s.volts, float)) for i, s in enumerate(plan)]
     return targets
 

@@ -29,7 +29,7 @@ from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHe
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
-from src.core.training import resolve_precision
+from src.core.training import autocast, resolve_precision
 from src.data.atomic import LoadError, first_line, fit_checkpoint, load_torch, require_finite, write_bytes
 
 log = logging.getLogger(__name__)
@@ -130,7 +130,7 @@ def bf16_backbone(model: MaskRCNN) -> MaskRCNN:
     fp32. With the heads in bf16 too, boxes would be decoded in bf16, which rounds a 400 px coordinate to 2 px.
     Forward hooks, so the weights keep their names."""
     def enter(module: nn.Module, args: tuple) -> None:
-        module._autocast = torch.autocast(args[0].device.type, dtype=torch.bfloat16)
+        module._autocast = autocast("bf16", args[0].device)
         module._autocast.__enter__()
 
     def leave(module: nn.Module, args: tuple, features: dict | None) -> dict | None:
